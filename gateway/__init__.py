@@ -1,0 +1,1 @@
+"""pedalcal.gateway."""

@@ -1,0 +1,187 @@
+"""Fast decoding of a whole capture into arrays (offline reading).
+
+A SAMPLE frame always encodes to 40 bytes (35-byte body + CRC, one COBS
+overhead byte), so the samples of a capture are decoded together with numpy:
+COBS code bytes are walked for all frames at once and the CRC is checked with
+one table lookup per byte column. Every other frame goes through the strict
+per-frame decoder. The result matches :class:`~pedalcal.protocol.stream.StreamDecoder`
+frame for frame and error for error.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import OversizeError, ProtocolError
+from .frame import MAX_ENCODED_FRAME, decode
+from .messages import Message, Sample
+from .stream import SEQ_MODULO, T_US_MODULO, DecoderStats
+
+#: numpy layout of a SAMPLE payload, matching ``Sample.FORMAT``
+SAMPLE_DTYPE = np.dtype(
+    {
+        "names": ["seq", "t_us", "fb1_gf", "fb2_gf", "ax_mg", "ay_mg", "az_mg",
+                  "wx_mdps", "wy_mdps", "wz_mdps", "flags"],
+        "formats": ["<u2", "<u4", "<i4", "<i4", "<i2", "<i2", "<i2", "<i4", "<i4", "<i4", "u1"],
+        "offsets": [0, 2, 6, 10, 14, 16, 18, 20, 24, 28, 32],
+        "itemsize": 33,
+    }
+)
+_SAMPLE_ENCODED = 40
+_BODY = 35  # version, type, 33-byte payload
+
+
+def _crc_table() -> np.ndarray:
+    table = np.arange(256, dtype=np.uint32)
+    for _ in range(8):
+        table = np.where(table & 1, (table >> 1) ^ np.uint32(0xEDB88320), table >> 1)
+    return table.astype(np.uint32)
+
+
+_CRC_TABLE = _crc_table()
+
+
+def _crc32_rows(rows: np.ndarray) -> np.ndarray:
+    """zlib.crc32 of every row of a 2-D uint8 array."""
+    crc = np.full(rows.shape[0], 0xFFFFFFFF, dtype=np.uint32)
+    for j in range(rows.shape[1]):
+        crc = _CRC_TABLE[(crc ^ rows[:, j]) & 0xFF] ^ (crc >> 8)
+    return crc ^ np.uint32(0xFFFFFFFF)
+
+
+def _cobs_decode_rows(enc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """COBS-decode fixed-length rows (each under 254 bytes). Returns (decoded, ok)."""
+    n, width = enc.shape
+    dec = enc[:, 1:].copy()
+    ok = np.ones(n, dtype=bool)
+    pos = enc[:, 0].astype(np.int64)
+    ok &= pos > 0
+    rows = np.arange(n)
+    # walk the chain of code bytes; each code byte inside the block stands for a zero
+    for _ in range(width):
+        inside = ok & (pos < width)
+        if not inside.any():
+            break
+        r, p = rows[inside], pos[inside]
+        code = enc[r, p].astype(np.int64)
+        dec[r, p - 1] = 0
+        bad = code == 0
+        ok[r[bad]] = False
+        pos[r] = p + code
+    ok &= pos == width  # the last code must end exactly at the end of the block
+    return dec, ok
+
+
+@dataclass
+class Capture:
+    """A decoded capture.
+
+    Attributes
+    ----------
+    samples : ndarray, shape (n,), dtype SAMPLE_DTYPE
+        Every good SAMPLE, in order.
+    t_device_us : ndarray, shape (n,), int64
+        Device time unwrapped across the 32-bit wrap.
+    messages : list of (int, Message)
+        Every other good message with the number of samples decoded before it.
+    stats : DecoderStats
+    """
+
+    samples: np.ndarray
+    t_device_us: np.ndarray
+    messages: list[tuple[int, Message]] = field(default_factory=list)
+    stats: DecoderStats = field(default_factory=DecoderStats)
+
+    def last(self, cls: type[Message]) -> Message | None:
+        """The last message of type ``cls``, or None."""
+        for _, msg in reversed(self.messages):
+            if isinstance(msg, cls):
+                return msg
+        return None
+
+    def first(self, cls: type[Message]) -> Message | None:
+        for _, msg in self.messages:
+            if isinstance(msg, cls):
+                return msg
+        return None
+
+
+def unwrap_t_us(t_us: np.ndarray) -> np.ndarray:
+    """Unwrap a u32 microsecond clock; starts at ``t_us[0]``. Shape (n,) int64."""
+    t = np.asarray(t_us, dtype=np.int64)
+    if t.size == 0:
+        return t
+    steps = np.diff(t) % T_US_MODULO
+    out = np.empty_like(t)
+    out[0] = t[0]
+    np.cumsum(steps, out=out[1:])
+    out[1:] += t[0]
+    return out
+
+
+def lost_samples(seq: np.ndarray) -> int:
+    """Samples missing in a run of sequence numbers (wrapping at 65536)."""
+    s = np.asarray(seq, dtype=np.int64)
+    if s.size < 2:
+        return 0
+    gaps = (np.diff(s) - 1) % SEQ_MODULO
+    gaps[gaps == SEQ_MODULO - 1] = 0  # repeated seq: a duplicate
+    return int(gaps.sum())
+
+
+def decode_capture(data: bytes) -> Capture:
+    """Decode a whole raw capture (the bytes as they came off the port).
+
+    Never raises on wire data; errors are counted in ``stats.errors`` as the
+    streaming decoder counts them. A partial frame at the end is ignored.
+    """
+    stats = DecoderStats(bytes_in=len(data))
+    buf = np.frombuffer(data, dtype=np.uint8)
+    zeros = np.flatnonzero(buf == 0)
+    starts = np.concatenate(([0], zeros[:-1] + 1)).astype(np.int64)
+    lengths = zeros - starts
+    # candidate samples: 40 encoded bytes whose 3rd decoded byte... checked below
+    cand = np.flatnonzero(lengths == _SAMPLE_ENCODED)
+    idx = starts[cand, None] + np.arange(_SAMPLE_ENCODED)
+    enc = buf[idx] if cand.size else np.zeros((0, _SAMPLE_ENCODED), np.uint8)
+    dec, ok = _cobs_decode_rows(enc)
+    body = dec[:, :_BODY]
+    crc = dec[:, _BODY:_BODY + 4].copy().view("<u4").reshape(-1)
+    ok &= _crc32_rows(body) == crc
+    is_sample = ok & (body[:, 0] == 1) & (body[:, 1] == Sample.TYPE)
+    sample_frames = cand[is_sample]
+    samples = np.ascontiguousarray(body[is_sample, 2:]).view(SAMPLE_DTYPE).reshape(-1)
+
+    # everything that is not a good sample goes through the strict decoder
+    handled = np.zeros(len(starts), dtype=bool)
+    handled[sample_frames] = True
+    handled[lengths == 0] = True  # delimiter padding
+    messages: list[tuple[int, Message]] = []
+    # sample count before each frame, for placing other messages in time
+    before = np.cumsum(handled & (lengths > 0)) - (handled & (lengths > 0))
+    for k in np.flatnonzero(~handled):
+        start, length = int(starts[k]), int(lengths[k])
+        if length > MAX_ENCODED_FRAME:
+            stats.errors[OversizeError.kind] += 1
+            continue
+        try:
+            msg = decode(data[start:start + length + 1])
+        except ProtocolError as exc:
+            stats.errors[exc.kind] += 1
+            continue
+        if isinstance(msg, Sample):  # a sample of unusual encoding: cannot happen at 40 bytes
+            stats.errors["length"] += 1
+            continue
+        stats.frames[msg.type_name] += 1
+        messages.append((int(before[k]), msg))
+    if len(samples):
+        stats.frames["sample"] += len(samples)
+    t_dev = unwrap_t_us(samples["t_us"])
+    stats.lost_samples = lost_samples(samples["seq"])
+    # a trailing partial frame over the limit counts as the stream decoder counts it
+    tail = len(data) - (int(zeros[-1]) + 1 if zeros.size else 0)
+    if tail > MAX_ENCODED_FRAME:
+        stats.errors[OversizeError.kind] += 1
+    return Capture(samples=samples, t_device_us=t_dev, messages=messages, stats=stats)

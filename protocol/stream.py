@@ -1,0 +1,141 @@
+"""Streaming decoder: bytes in any chunking, messages out, never raises on wire data.
+
+The shape is pyserial's ``threaded.Packetizer``: collect up to the 0x00
+delimiter, hand the frame on, and start again. Bad frames are counted by kind
+and dropped; the next 0x00 resynchronises.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import Counter
+from dataclasses import dataclass, field
+
+from .errors import OversizeError, ProtocolError
+from .frame import MAX_ENCODED_FRAME, decode
+from .messages import Message, Sample
+
+SEQ_MODULO = 1 << 16
+T_US_MODULO = 1 << 32
+
+
+@dataclass
+class DecoderStats:
+    """What a decoder has seen: frames by type name, errors by kind, lost samples."""
+
+    bytes_in: int = 0
+    frames: Counter = field(default_factory=Counter)
+    errors: Counter = field(default_factory=Counter)
+    lost_samples: int = 0
+
+    def as_dict(self) -> dict:
+        return {
+            "bytes_in": self.bytes_in,
+            "frames": dict(self.frames),
+            "errors": dict(self.errors),
+            "lost_samples": self.lost_samples,
+        }
+
+
+class SampleTracker:
+    """Sequence-gap detection and ``t_us`` unwrapping for a run of SAMPLE frames.
+
+    ``t_device_us`` is the device clock unwrapped across its 32-bit wrap,
+    counted from the first sample's raw ``t_us``.
+    """
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the last sample (after a reconnect the unit may have rebooted)."""
+        self.last_seq: int | None = None
+        self.last_t_us: int | None = None
+        self.t_device_us = 0
+
+    def track(self, sample: Sample) -> tuple[int, int]:
+        """Return ``(lost_before, t_device_us)`` for the next ``sample``."""
+        lost = 0
+        if self.last_seq is None:
+            self.t_device_us = sample.t_us
+        else:
+            lost = (sample.seq - self.last_seq - 1) % SEQ_MODULO
+            if lost == SEQ_MODULO - 1:  # the same seq again: a duplicate, not 65535 losses
+                lost = 0
+            self.t_device_us += (sample.t_us - self.last_t_us) % T_US_MODULO
+        self.last_seq, self.last_t_us = sample.seq, sample.t_us
+        return lost, self.t_device_us
+
+
+class StreamDecoder:
+    """Turn a byte stream into messages.
+
+    ``feed(data)`` returns the complete messages found so far. Bad frames
+    (bad COBS, CRC, length, version, oversize) are counted in ``stats.errors``
+    and skipped; decoding resumes after the next 0x00. Buffered bytes never
+    exceed the 300-byte frame limit.
+    """
+
+    def __init__(self, max_frame: int = MAX_ENCODED_FRAME) -> None:
+        self.max_frame = max_frame
+        self.stats = DecoderStats()
+        self.samples = SampleTracker()
+        self._buf = bytearray()
+        self._discarding = False
+
+    def reset(self) -> None:
+        """Drop any partial frame and the sample tracking (e.g. after a reconnect)."""
+        self._buf.clear()
+        self._discarding = False
+        self.samples.reset()
+
+    @property
+    def pending(self) -> int:
+        """Bytes held waiting for a delimiter."""
+        return len(self._buf)
+
+    def feed(self, data: bytes) -> list[Message]:
+        self.stats.bytes_in += len(data)
+        out: list[Message] = []
+        parts = bytes(data).split(b"\x00")
+        # every part but the last was ended by a 0x00
+        for i, part in enumerate(parts):
+            last = i == len(parts) - 1
+            if self._discarding:
+                if last:
+                    break
+                self._discarding = False  # this 0x00 ends the oversize run
+                continue
+            if len(self._buf) + len(part) > self.max_frame:
+                self.stats.errors[OversizeError.kind] += 1
+                self._buf.clear()
+                if last:
+                    self._discarding = True
+                continue
+            if last:
+                self._buf += part
+                break
+            if self._buf:
+                self._buf += part
+                frame = bytes(self._buf)
+                self._buf.clear()
+            else:
+                frame = part
+            if frame:  # empty frames are delimiter padding
+                msg = self._decode(frame)
+                if msg is not None:
+                    out.append(msg)
+        return out
+
+    def _decode(self, encoded: bytes) -> Message | None:
+        try:
+            msg = decode(encoded + b"\x00")
+        except ProtocolError as exc:
+            self.stats.errors[exc.kind] += 1
+            return None
+        self.stats.frames[msg.type_name] += 1
+        if isinstance(msg, Sample):
+            lost, t_dev = self.samples.track(msg)
+            self.stats.lost_samples += lost
+            msg = dataclasses.replace(msg, t_device_us=t_dev, lost_before=lost)
+        return msg
