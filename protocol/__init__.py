@@ -3,7 +3,14 @@
 No I/O and no threads here. See ``spec/protocol.md`` in the shared folder.
 """
 
-from .bulk import SAMPLE_DTYPE, Capture, decode_capture, lost_samples, unwrap_t_us
+from .bulk import (
+    SAMPLE_DTYPE,
+    Capture,
+    decode_capture,
+    encode_samples,
+    lost_samples,
+    unwrap_t_us,
+)
 from .errors import (
     CobsError,
     CrcError,

@@ -45,32 +45,34 @@ _CRC_TABLE = _crc_table()
 
 def _crc32_rows(rows: np.ndarray) -> np.ndarray:
     """zlib.crc32 of every row of a 2-D uint8 array."""
+    cols = np.ascontiguousarray(rows.T)  # one contiguous column per byte position
     crc = np.full(rows.shape[0], 0xFFFFFFFF, dtype=np.uint32)
-    for j in range(rows.shape[1]):
-        crc = _CRC_TABLE[(crc ^ rows[:, j]) & 0xFF] ^ (crc >> 8)
+    for col in cols:
+        crc = _CRC_TABLE[(crc ^ col) & 0xFF] ^ (crc >> 8)
     return crc ^ np.uint32(0xFFFFFFFF)
 
 
 def _cobs_decode_rows(enc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """COBS-decode fixed-length rows (each under 254 bytes). Returns (decoded, ok)."""
     n, width = enc.shape
-    dec = enc[:, 1:].copy()
-    ok = np.ones(n, dtype=bool)
+    flat = enc.reshape(-1)
+    base = np.arange(n, dtype=np.int64) * width
+    is_code = np.zeros(n * width, dtype=bool)
     pos = enc[:, 0].astype(np.int64)
-    ok &= pos > 0
-    rows = np.arange(n)
-    # walk the chain of code bytes; each code byte inside the block stands for a zero
-    for _ in range(width):
-        inside = ok & (pos < width)
-        if not inside.any():
+    ok = pos > 0
+    # walk the chain of code bytes of all rows at once; every code byte after the
+    # first stands for a zero of the data. Rows stop when they reach the end.
+    while True:
+        active = ok & (pos < width)
+        if not active.any():
             break
-        r, p = rows[inside], pos[inside]
-        code = enc[r, p].astype(np.int64)
-        dec[r, p - 1] = 0
-        bad = code == 0
-        ok[r[bad]] = False
-        pos[r] = p + code
+        at = base + np.minimum(pos, width - 1)
+        code = flat[at].astype(np.int64)
+        is_code[at[active]] = True
+        ok &= ~(active & (code == 0))
+        pos = np.where(active, pos + code, pos)
     ok &= pos == width  # the last code must end exactly at the end of the block
+    dec = np.where(is_code.reshape(n, width)[:, 1:], 0, enc[:, 1:]).astype(np.uint8)
     return dec, ok
 
 
@@ -185,3 +187,45 @@ def decode_capture(data: bytes) -> Capture:
     if tail > MAX_ENCODED_FRAME:
         stats.errors[OversizeError.kind] += 1
     return Capture(samples=samples, t_device_us=t_dev, messages=messages, stats=stats)
+
+
+def _cobs_encode_rows(data: np.ndarray) -> np.ndarray:
+    """COBS-encode fixed-length rows (each under 254 bytes): shape (n, w) -> (n, w + 1)."""
+    n, width = data.shape
+    cols = np.ascontiguousarray(data.T)
+    enc = np.empty((width + 1, n), dtype=np.uint8)
+    # walk backwards keeping the index of the next zero (width = the end of the block);
+    # a zero becomes the distance to the zero after it, the first byte the distance to
+    # the first zero
+    next_zero = np.full(n, width, dtype=np.int16)
+    for i in range(width - 1, -1, -1):
+        col = cols[i]
+        zero = col == 0
+        enc[i + 1] = np.where(zero, (next_zero - i).astype(np.uint8), col)
+        next_zero[zero] = i
+    enc[0] = (next_zero + 1).astype(np.uint8)
+    return np.ascontiguousarray(enc.T)
+
+
+def encode_samples(samples: np.ndarray) -> bytes:
+    """Wire bytes of many SAMPLE frames at once, identical to ``encode(Sample(...))`` each.
+
+    Parameters
+    ----------
+    samples : ndarray, shape (n,), dtype ``SAMPLE_DTYPE`` (or any with its field names)
+    """
+    arr = np.asarray(samples)
+    if arr.dtype != SAMPLE_DTYPE:
+        conv = np.zeros(len(arr), dtype=SAMPLE_DTYPE)
+        for name in SAMPLE_DTYPE.names:
+            conv[name] = arr[name]
+        arr = conv
+    n = len(arr)
+    data = np.empty((n, _BODY + 4), dtype=np.uint8)
+    data[:, 0] = 1
+    data[:, 1] = Sample.TYPE
+    data[:, 2:_BODY] = np.ascontiguousarray(arr).view(np.uint8).reshape(n, 33)
+    data[:, _BODY:] = _crc32_rows(data[:, :_BODY]).astype("<u4").view(np.uint8).reshape(n, 4)
+    out = np.zeros((n, _SAMPLE_ENCODED + 1), dtype=np.uint8)
+    out[:, :_SAMPLE_ENCODED] = _cobs_encode_rows(data)
+    return out.tobytes()
