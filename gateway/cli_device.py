@@ -1,7 +1,174 @@
-"""`pedalcal device` commands."""
+"""`pedalcal device info|calibration|set-calibration|zero PORT`: talk to the unit."""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Callable
+from typing import Annotated, Any
 
 import typer
+
+from .cli_monitor import AntOpt, BaudOpt, JsonOpt, PortArg
+from .errors import DeviceError, UsageError
+
+device_app = typer.Typer(help="Talk to the unit: identity, stored calibration, zeroing.",
+                         no_args_is_help=True)
+
+# what the unit accepts in its wire fields (spec/protocol.md)
+LIMITS = {
+    "alpha": (-180.0, 180.0), "beta": (-180.0, 180.0),
+    "crank_length": (0.1, 6553.5), "imu_offset": (0.0, 655.35),
+}
 
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to ``app``."""
+    app.add_typer(device_app, name="device")
+
+
+def info_dict(info: Any) -> dict:
+    return {"serial": info.serial, "serial_hex": f"{info.serial:08X}", "model": info.model,
+            "hw_rev": info.hw_rev, "firmware": info.firmware, "rate_hz": info.rate_hz}
+
+
+def calibration_dict(cal: Any) -> dict:
+    return {
+        "alpha_deg": cal.alpha_deg, "beta_deg": cal.beta_deg,
+        "crank_length_mm": cal.crank_length_mm, "imu_offset_mm": cal.imu_offset_mm,
+        "zero_fb1_kgf": cal.zero_fb1_gf / 1000.0, "zero_fb2_kgf": cal.zero_fb2_gf / 1000.0,
+        "alpha_set": bool(cal.valid & 1), "beta_set": bool(cal.valid & 2),
+        "zero_set": bool(cal.valid & 4),
+    }
+
+
+def _calibration_text(cal: Any) -> str:
+    d = calibration_dict(cal)
+    mark = {True: "", False: " (not set)"}
+    return "\n".join([
+        f"alpha          {d['alpha_deg']:.4f} deg{mark[d['alpha_set']]}",
+        f"beta           {d['beta_deg']:.4f} deg{mark[d['beta_set']]}",
+        f"crank length   {d['crank_length_mm']:.1f} mm",
+        f"IMU offset     {d['imu_offset_mm']:.2f} mm",
+        f"zero offsets   {d['zero_fb1_kgf']:.3f}, {d['zero_fb2_kgf']:.3f} kgf"
+        f"{mark[d['zero_set']]}",
+    ])
+
+
+def with_unit(port: str, baud: int, action: Callable[[Any], Any]) -> Any:
+    """Connect, run ``action(gateway)``, disconnect (also on errors)."""
+    from .gateway import Gateway
+    from .link import BAUD_RATES
+
+    if baud not in BAUD_RATES:
+        raise UsageError(f"--baud {baud}: the unit speaks {', '.join(map(str, BAUD_RATES))}")
+    gw = Gateway(port, baud, [])
+    gw.start()
+    try:
+        return action(gw)
+    finally:
+        gw.stop()
+
+
+def _ant(action: str, port: str, baud: int, json_out: bool, **values: Any) -> None:
+    from . import cli_ant
+
+    code = cli_ant.device_ant(action, port, baud, json_out, **values)
+    if code:
+        raise typer.Exit(code)
+
+
+def _out(json_out: bool, data: dict, text: str) -> None:
+    print(json.dumps(data) if json_out else text)
+
+
+@device_app.command("info")
+def info(port: PortArg, ant: AntOpt = False, baud: BaudOpt = 115200,
+         json_out: JsonOpt = False) -> None:
+    """The unit's identity: serial, model, hardware and firmware, sample rate."""
+    if ant:
+        return _ant("info", port, baud, json_out)
+    i = with_unit(port, baud, lambda gw: gw.commands.get_info())
+    _out(json_out, info_dict(i), f"{i.model}  serial {i.serial:08X}  hw rev {i.hw_rev}  "
+         f"firmware {i.firmware}  {i.rate_hz} Hz")
+
+
+@device_app.command("calibration")
+def calibration(port: PortArg, ant: AntOpt = False, baud: BaudOpt = 115200,
+                json_out: JsonOpt = False) -> None:
+    """What the unit has stored in flash: α, β, R, r, zero offsets."""
+    if ant:
+        return _ant("calibration", port, baud, json_out)
+    cal = with_unit(port, baud, lambda gw: gw.commands.get_calibration())
+    _out(json_out, calibration_dict(cal), _calibration_text(cal))
+
+
+def check_values(values: dict[str, float | None]) -> dict[str, float]:
+    """The given values, checked against what the wire fields hold (exit 2 otherwise)."""
+    given = {k: v for k, v in values.items() if v is not None}
+    if not given:
+        raise UsageError("set-calibration: give at least one of --alpha, --beta, "
+                         "--crank-length, --imu-offset")
+    for key, value in given.items():
+        lo, hi = LIMITS[key]
+        if not lo <= value <= hi:
+            raise UsageError(f"--{key.replace('_', '-')} {value:g}: must be within {lo:g} "
+                             f"to {hi:g}")
+    return given
+
+
+def write_and_verify(gw: Any, given: dict[str, float]) -> Any:
+    """Write, read back with GET_CALIBRATION and check each written field."""
+    from pedalcal.protocol import calibration_from_units
+
+    gw.commands.set_calibration(
+        alpha_deg=given.get("alpha"), beta_deg=given.get("beta"),
+        crank_length_mm=given.get("crank_length"), imu_offset_mm=given.get("imu_offset"))
+    back = gw.commands.get_calibration()
+    want = calibration_from_units(given.get("alpha", 0.0), given.get("beta", 0.0),
+                                  given.get("crank_length", 0.0), given.get("imu_offset", 0.0))
+    wire = {"alpha": "alpha_100udeg", "beta": "beta_100udeg",
+            "crank_length": "crank_length_100um", "imu_offset": "imu_offset_10um"}
+    wrong = [k for k in given if getattr(back, wire[k]) != getattr(want, wire[k])]
+    if wrong:
+        d = calibration_dict(back)
+        unit = {"alpha": "alpha_deg", "beta": "beta_deg", "crank_length": "crank_length_mm",
+                "imu_offset": "imu_offset_mm"}
+        parts = ", ".join(f"{k} wrote {given[k]:g} read {d[unit[k]]:g}" for k in wrong)
+        raise DeviceError(f"the unit did not keep what was written: {parts}")
+    return back
+
+
+@device_app.command("set-calibration")
+def set_calibration(
+    port: PortArg,
+    alpha: Annotated[float | None, typer.Option("--alpha", help="α, degrees.")] = None,
+    beta: Annotated[float | None, typer.Option("--beta", help="β, degrees.")] = None,
+    crank_length: Annotated[float | None, typer.Option(
+        "--crank-length", help="R, millimetres.")] = None,
+    imu_offset: Annotated[float | None, typer.Option(
+        "--imu-offset", help="r, millimetres.")] = None,
+    ant: AntOpt = False, baud: BaudOpt = 115200, json_out: JsonOpt = False,
+) -> None:
+    """Write the given values to the unit's flash, read them back and verify."""
+    given = check_values({"alpha": alpha, "beta": beta, "crank_length": crank_length,
+                          "imu_offset": imu_offset})
+    if ant:
+        return _ant("set-calibration", port, baud, json_out, **given)
+    back = with_unit(port, baud, lambda gw: write_and_verify(gw, given))
+    data = calibration_dict(back)
+    data["verified"] = True
+    _out(json_out, data, _calibration_text(back) + "\nwritten and verified")
+
+
+@device_app.command("zero")
+def zero(port: PortArg, ant: AntOpt = False, baud: BaudOpt = 115200,
+         json_out: JsonOpt = False) -> None:
+    """Zero the force gauges: pedal unloaded, crank still, for about 2 s."""
+    if ant:
+        return _ant("zero", port, baud, json_out)
+    if not json_out:
+        print("zeroing: keep the pedal unloaded and the crank still for 2 s ...",
+              file=sys.stderr, flush=True)
+    cal = with_unit(port, baud, lambda gw: gw.commands.zero_offset())
+    _out(json_out, calibration_dict(cal), _calibration_text(cal))

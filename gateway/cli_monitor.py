@@ -1,7 +1,316 @@
-"""`pedalcal monitor` commands."""
+"""`pedalcal ports`, `pedalcal monitor` and `pedalcal demo`."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Annotated, Any
 
 import typer
+
+from .errors import UsageError
+
+DEMO_SECONDS = 20.0
+
+PortArg = Annotated[str, typer.Argument(
+    help="Serial port: /dev/ttyUSB0, COM3, a pseudo-terminal path, socket://host:port, loop://")]
+AntOpt = Annotated[bool, typer.Option("--ant", help="The port is an ANT USB stick.")]
+BaudOpt = Annotated[int, typer.Option(
+    "--baud", help="Baud rate (the unit: 115200, 230400, 460800).")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="One JSON object on stdout at the end.")]
 
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to ``app``."""
+    app.command("ports")(ports)
+    app.command("monitor")(monitor)
+    app.command("demo")(demo)
+
+
+# -- ports ---------------------------------------------------------------------------------
+
+
+def ports(json_out: JsonOpt = False) -> None:
+    """List serial ports, marking those that look like a meter or an ANT stick."""
+    from .ports import list_ports
+
+    found = list_ports()
+    if json_out:
+        print(json.dumps([p.as_dict() for p in found]))
+        return
+    if not found:
+        print("no serial ports found (a pseudo-terminal is not listed: give its path to monitor)")
+        return
+    marks = {"ant": "ANT stick (use --ant)", "meter": "meter", "serial": "USB-serial (meter?)"}
+    for p in found:
+        ids = f"{p.vid:04x}:{p.pid:04x}" if p.vid is not None and p.pid is not None else "-"
+        print(f"{p.device:<24} {ids:<10} {marks.get(p.kind, ''):<22} {p.description}")
+
+
+# -- monitor -------------------------------------------------------------------------------
+
+
+def monitor(
+    port: PortArg,
+    ant: AntOpt = False,
+    baud: BaudOpt = 115200,
+    mcap: Annotated[Path | None, typer.Option("--mcap", help="Record to this .mcap file.")] = None,
+    capture: Annotated[Path | None, typer.Option(
+        "--capture", help="Write the raw bytes to this .bin file.")] = None,
+    rerun: Annotated[str | None, typer.Option(
+        "--rerun", help="Plot with Rerun: spawn, connect[=URL], serve, save=FILE.rrd")] = None,
+    duration: Annotated[float | None, typer.Option(
+        "--duration", help="Stop after this many seconds (default: Ctrl-C).")] = None,
+    json_out: JsonOpt = False,
+) -> None:
+    """The live gateway: decode, power, online α, record; Ctrl-C or --duration ends it."""
+    check_monitor_args(baud, duration, mcap, capture, rerun, ant)
+    if ant:
+        from . import cli_ant
+
+        code = cli_ant.monitor_ant(port, baud, duration, json_out, mcap, rerun, capture)
+    else:
+        code = run_monitor(port, baud=baud, duration_s=duration, json_out=json_out, mcap=mcap,
+                           rerun=rerun, capture=capture)
+    if code:
+        raise typer.Exit(code)
+
+
+def check_monitor_args(baud: int, duration: float | None, mcap: Path | None,
+                       capture: Path | None, rerun: str | None, ant: bool = False) -> None:
+    """Raise :class:`UsageError` (exit 2) for arguments that cannot work."""
+    from .link import BAUD_RATES
+
+    if baud <= 0:
+        raise UsageError(f"--baud {baud}: must be positive")
+    if not ant and baud not in BAUD_RATES:
+        raise UsageError(f"--baud {baud}: the unit speaks {', '.join(map(str, BAUD_RATES))}")
+    if duration is not None and not duration > 0:
+        raise UsageError(f"--duration {duration}: must be more than 0 seconds")
+    for opt, path, suffix in (("--mcap", mcap, ".mcap"), ("--capture", capture, ".bin")):
+        if path is None:
+            continue
+        if path.suffix.lower() != suffix:
+            raise UsageError(f"{opt} {path}: the file name must end in {suffix}")
+        parent = path.parent if str(path.parent) else Path(".")
+        if not parent.is_dir() or not os.access(parent, os.W_OK):
+            raise UsageError(f"{opt} {path}: cannot write in {parent}")
+    if rerun is not None:
+        mode = rerun.split("=", 1)[0]
+        if mode not in ("spawn", "connect", "serve", "save") or (
+                mode == "save" and not rerun.startswith("save=")) or (
+                mode in ("spawn", "serve") and "=" in rerun):
+            raise UsageError(f"--rerun {rerun}: expected spawn, connect[=URL], serve or "
+                             "save=FILE.rrd")
+
+
+def build_sinks(port: str, baud: int, mcap: Path | None, rerun: str | None,
+                capture: Path | None) -> tuple[list, Any, Any]:
+    """The monitor's listeners: capture, recordings, estimator, console.
+
+    Returns ``(listeners, console_sink, estimator_sink_or_None)``.
+    """
+    from .sinks.capture import CaptureSink
+    from .sinks.console import ConsoleSink
+
+    listeners: list = []
+    if capture is not None:
+        listeners.append(CaptureSink(capture))
+    if mcap is not None or rerun is not None:
+        try:
+            from .sinks.recording import make_recording_sinks
+        except ImportError as exc:
+            raise UsageError(f"--mcap/--rerun are not available in this build ({exc})") from None
+        metadata = {"command": "monitor", "port": port, "baud": baud,
+                    "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        listeners.extend(make_recording_sinks(mcap, rerun, metadata))
+    estimator = None
+    try:
+        from .sinks.estimator import EstimatorSink
+    except ImportError:
+        EstimatorSink = None  # noqa: N806 - the estimator is optional in a partial build
+    if EstimatorSink is not None:
+        estimator = EstimatorSink()
+        listeners.append(estimator)
+    console = ConsoleSink(estimator)
+    listeners.append(console)
+    return listeners, console, estimator
+
+
+def run_monitor(port: str, baud: int = 115200, duration_s: float | None = None,
+                json_out: bool = False, mcap: Path | None = None, rerun: str | None = None,
+                capture: Path | None = None,
+                stop_event: threading.Event | None = None) -> int:
+    """Run the live gateway until ``duration_s``, SIGINT/SIGTERM or ``stop_event``.
+
+    Prints the live view (on a terminal), then the summary (JSON with
+    ``json_out``). Returns the exit status: 0, or 3 when no valid frame came.
+
+    Raises
+    ------
+    LinkError
+        The port cannot be opened (exit 3).
+    """
+    from rich.console import Console
+
+    from .gateway import Gateway
+
+    listeners, console_sink, estimator = build_sinks(port, baud, mcap, rerun, capture)
+    con = Console(stderr=json_out, highlight=False)
+    log_lines = _EventPrinter(con) if not con.is_terminal else None
+    if log_lines is not None:
+        listeners.append(log_lines)
+    gw = Gateway(port, baud, listeners, start_stream=True)
+    stop = stop_event or threading.Event()
+    restore = _install_signal_handlers(stop)
+    t0 = time.monotonic()
+    try:
+        gw.start()  # a port that cannot be opened: LinkError, and no file was created
+        t0 = time.monotonic()
+        _wait_live(con, console_sink, stop, t0, duration_s)
+    finally:
+        gw.stop()
+        restore()
+    elapsed = time.monotonic() - t0
+    summary = monitor_summary(gw, console_sink, estimator, elapsed)
+    if json_out:
+        print(json.dumps(summary))
+    else:
+        summary["link"] = gw.stats.as_dict()
+        con.print(console_sink.summary_table(summary))
+    if not _unit_spoke(summary["frames"]):
+        print(f"pedalcal: no valid frame from a unit on {port} in {elapsed:.1f} s "
+              f"(is it the meter, at {baud} baud?)", file=sys.stderr)
+        return 3
+    return 0
+
+
+def _unit_spoke(frames: dict) -> bool:
+    """True if any device-to-host frame came (our own commands echoed do not count)."""
+    from pedalcal.protocol import HOST_COMMANDS
+
+    ours = {cls.NAME for cls in HOST_COMMANDS}
+    return any(n for name, n in frames.items() if name not in ours)
+
+
+def monitor_summary(gateway: Any, console: Any, estimator: Any, duration_s: float) -> dict:
+    """The monitor's JSON result: exactly the keys of spec/cli.md.
+
+    ``alpha_deg``/``sigma_deg`` are the online estimate (null without one);
+    ``mean_power_w`` is the estimator's (with its α) or else from the stored α.
+    """
+    st = gateway.decoder.stats
+    latest = getattr(estimator, "latest", None) if estimator is not None else None
+    state = console.update()
+    mean_power = getattr(latest, "mean_power_w", None) if latest is not None else None
+    if mean_power is None:
+        mean_power = state.mean_power_w
+    return {
+        "frames": dict(st.frames),
+        "errors": dict(st.errors),
+        "lost_samples": int(gateway.lost_samples),
+        "duration_s": round(duration_s, 3),
+        "alpha_deg": _float(getattr(latest, "alpha_deg", None)),
+        "sigma_deg": _float(getattr(latest, "sigma_deg", None)),
+        "mean_power_w": _float(mean_power),
+    }
+
+
+def _float(value: Any) -> float | None:
+    if value is None:
+        return None
+    value = float(value)
+    return value if value == value else None  # NaN is not JSON
+
+
+def _wait_live(con: Any, console_sink: Any, stop: threading.Event, t0: float,
+               duration_s: float | None) -> None:
+    from contextlib import nullcontext
+
+    from rich.live import Live
+
+    live = (Live(console_sink.render(), console=con, auto_refresh=False, transient=False)
+            if con.is_terminal else nullcontext())
+    with live:
+        while True:
+            left = None if duration_s is None else duration_s - (time.monotonic() - t0)
+            if left is not None and left <= 0:
+                break
+            if stop.wait(0.25 if left is None else min(0.25, left)):
+                break
+            if con.is_terminal:
+                live.update(console_sink.render(), refresh=True)
+
+
+class _EventPrinter:
+    """Without a terminal, gateway events go to stderr as plain lines."""
+
+    def __init__(self, con: Any) -> None:
+        self.con = con
+
+    def on_start(self, gateway: Any) -> None:
+        pass
+
+    def on_raw(self, data: bytes, t_host_s: float) -> None:
+        pass
+
+    def on_message(self, message: Any, t_host_s: float) -> None:
+        pass
+
+    def on_event(self, event: Any) -> None:
+        if event.level != "debug":
+            print(f"pedalcal: {event.kind}: {event.text}", file=sys.stderr, flush=True)
+
+    def stop(self) -> None:
+        pass
+
+
+def _install_signal_handlers(stop: threading.Event):
+    """SIGINT and SIGTERM set ``stop`` so the main loop ends and files complete."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    old = {}
+
+    def handler(signum, frame):
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        old[sig] = signal.signal(sig, handler)
+
+    def restore():
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+    return restore
+
+
+# -- demo ----------------------------------------------------------------------------------
+
+
+def demo(
+    duration: Annotated[float, typer.Option("--duration", help="Seconds to run.")] = DEMO_SECONDS,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the fake meter.")] = 0,
+    json_out: JsonOpt = False,
+) -> None:
+    """Serve the fake meter on a new pseudo-terminal and monitor it for about 20 s."""
+    if not duration > 0:
+        raise UsageError(f"--duration {duration}: must be more than 0 seconds")
+    code = run_demo(duration, seed, json_out)
+    if code:
+        raise typer.Exit(code)
+
+
+def run_demo(duration_s: float = DEMO_SECONDS, seed: int = 0, json_out: bool = False) -> int:
+    """The fake meter (a real road ride) on a new pty, and the monitor on it."""
+    from pedalcal.replay.pty import serve_demo
+
+    with serve_demo(seed=seed) as server:
+        if not json_out:
+            print(f"pedalcal demo: the fake meter is on {server.path} "
+                  "(`pedalcal simulate ride --pty` serves one for you too)", file=sys.stderr)
+        return run_monitor(server.path, duration_s=duration_s, json_out=json_out)

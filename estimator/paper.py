@@ -1,0 +1,200 @@
+"""The paper's method, faithfully (section III, eqs. 4–11; spec/estimator.md).
+
+Unit conversion, a 2 Hz low-pass (zero-phase offline, causal when asked),
+ω̇ by differentiating the gyro rate, the data selection of section III-A,
+fixed windows, α_est per window from the mean of the selected a_x, a_y
+(closed form, checked against a numerical argmin of eq. 9), the branch with
+positive mean F_T, and the β/δ correction of eqs. 2 and 10.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from pedalcal.protocol.messages import G_MPS2
+
+
+@dataclass(frozen=True)
+class PaperParams:
+    """The paper's settings (section IV-A); ``t_omega_s`` is not given there."""
+
+    lowpass_hz: float = 2.0
+    filter_order: int = 2
+    omega_min_rad_s: float = 6.0
+    omega_dot_max: float = 2.5
+    omega_dot_avg_max: float = 0.06
+    t_omega_s: float = 2.0
+    t_hold_s: float = 5.0
+    window_s: float = 300.0
+    causal: bool = False  # True: one-pass filter, as an online implementation would see it
+
+
+def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float = 2.0, order: int = 2,
+            zero_phase: bool = True) -> np.ndarray:
+    """Butterworth low-pass along the last axis (zero-phase: ``sosfiltfilt``).
+
+    Parameters
+    ----------
+    x : ndarray, shape (..., n)
+    rate_hz, cutoff_hz : float
+    """
+    from scipy import signal
+
+    sos = signal.butter(order, cutoff_hz, fs=rate_hz, output="sos")
+    x = np.asarray(x, dtype=float)
+    if zero_phase:
+        if x.shape[-1] <= 3 * (2 * len(sos) + 1):
+            return x.copy()
+        return signal.sosfiltfilt(sos, x, axis=-1)
+    y, _ = signal.sosfilt(sos, x, axis=-1, zi=_initial(sos, x))
+    return y
+
+
+def _initial(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Filter state as if the signal had been at its first value forever."""
+    from scipy import signal
+
+    zi = signal.sosfilt_zi(sos)  # (n_sections, 2)
+    first = x[..., 0]
+    return zi.reshape((zi.shape[0],) + (1,) * first.ndim + (2,)) * first[None, ..., None]
+
+
+def selection(t_s: np.ndarray, omega: np.ndarray, omega_dot: np.ndarray,
+              p: PaperParams) -> np.ndarray:
+    """Samples kept by the data selection of section III-A.
+
+    The three conditions ``ω > ω_min``, ``|ω̇| < |ω̇|max`` and
+    ``|mean ω̇ over T_ω| < max`` (eq. 11, as ``(ω(t) − ω(t−T_ω))/T_ω``) must
+    all have held for ``T_hold`` (and no gap in time meanwhile).
+
+    Returns
+    -------
+    ndarray of bool, shape (n,)
+    """
+    t = np.asarray(t_s, dtype=float)
+    if t.size == 0:
+        return np.zeros(0, dtype=bool)
+    w_back = np.interp(t - p.t_omega_s, t, omega)
+    avg = (omega - w_back) / p.t_omega_s
+    have_hist = t - t[0] >= p.t_omega_s
+    ok = (omega > p.omega_min_rad_s) & (np.abs(omega_dot) < p.omega_dot_max) \
+        & (np.abs(avg) < p.omega_dot_avg_max) & have_hist
+    dt = np.diff(t, prepend=t[0])
+    nominal = float(np.median(np.diff(t))) if t.size > 1 else 0.01
+    ok &= dt <= 5 * nominal  # a gap restarts the hold
+    # time since the start of the current run of ok samples
+    run_start = np.where(ok & ~np.concatenate(([False], ok[:-1])), t, -np.inf)
+    run_start = np.maximum.accumulate(run_start)
+    return ok & (t - run_start >= p.t_hold_s)
+
+
+def alpha_est_closed_form(ax_mean: float, ay_mean: float) -> float:
+    """α_est = atan2(ā_y, −ā_x): the minimiser of eq. 9 with ā_N < 0, degrees."""
+    return math.degrees(math.atan2(ay_mean, -ax_mean))
+
+
+def cost_eq9(alpha_deg: np.ndarray | float, ax_mean: float, ay_mean: float) -> np.ndarray:
+    """J(α) = ā_T² / ā_N² (eq. 9), with ā_N, ā_T from eq. 4."""
+    a = np.deg2rad(alpha_deg)
+    a_n = np.cos(a) * ax_mean - np.sin(a) * ay_mean
+    a_t = np.sin(a) * ax_mean + np.cos(a) * ay_mean
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return a_t ** 2 / a_n ** 2
+
+
+def alpha_est_argmin(ax_mean: float, ay_mean: float) -> tuple[float, float]:
+    """Both minimisers of eq. 9 by a numerical search (grid, then Brent), degrees.
+
+    Returns
+    -------
+    (with ā_N < 0, with ā_N > 0) : the two minima 180° apart.
+    """
+    from scipy.optimize import minimize_scalar
+
+    grid = np.arange(-180.0, 180.0, 0.5)
+    j = cost_eq9(grid, ax_mean, ay_mean)
+    out = []
+    for sign in (-1, 1):
+        a = np.deg2rad(grid)
+        a_n = np.cos(a) * ax_mean - np.sin(a) * ay_mean
+        jj = np.where(np.sign(a_n) == sign, j, np.inf)
+        g0 = float(grid[int(np.argmin(jj))])
+        res = minimize_scalar(lambda x: float(cost_eq9(x, ax_mean, ay_mean)),
+                              bounds=(g0 - 1.0, g0 + 1.0), method="bounded",
+                              options={"xatol": 1e-9})
+        x = float(res.x)
+        out.append(math.degrees(math.atan2(math.sin(math.radians(x)), math.cos(math.radians(x)))))
+    return out[0], out[1]
+
+
+@dataclass(frozen=True)
+class PaperWindow:
+    start_s: float
+    end_s: float
+    used_samples: int
+    alpha_est_deg: float | None  # closed form, the ā_N < 0 minimiser
+    alpha_est_argmin_deg: float | None  # numerical argmin of eq. 9, same branch
+    mean_fb_n: tuple[float, float] | None  # mean F_B1, F_B2 of the selection (branch rule)
+
+
+@dataclass(frozen=True)
+class PaperSignals:
+    """Filtered signals in SI units and the selection mask."""
+
+    t_s: np.ndarray
+    omega: np.ndarray
+    omega_dot: np.ndarray
+    ax_mps2: np.ndarray
+    ay_mps2: np.ndarray
+    fb1_n: np.ndarray
+    fb2_n: np.ndarray
+    selected: np.ndarray
+
+
+def prepare(table: np.ndarray, p: PaperParams) -> PaperSignals:
+    """Unit conversion, 2 Hz low-pass, ω̇ and selection (steps 1–3)."""
+    t = table["t_s"].astype(float)
+    rate = 1.0 / float(np.median(np.diff(t))) if t.size > 1 else 100.0
+    raw = np.vstack([np.deg2rad(table["wz_dps"]), table["ax_g"] * G_MPS2,
+                     table["ay_g"] * G_MPS2, table["fb1_kgf"] * G_MPS2,
+                     table["fb2_kgf"] * G_MPS2])
+    f = lowpass(raw, rate, p.lowpass_hz, p.filter_order, zero_phase=not p.causal)
+    omega = f[0]
+    omega_dot = np.gradient(omega, t) if t.size > 1 else np.zeros_like(omega)
+    sel = selection(t, omega, omega_dot, p)
+    return PaperSignals(t, omega, omega_dot, f[1], f[2], f[3], f[4], sel)
+
+
+def windows(sig: PaperSignals, p: PaperParams) -> list[PaperWindow]:
+    """α_est per window (eqs. 8–9) with the branch of positive mean F_T (eq. 3)."""
+    t = sig.t_s
+    if t.size == 0:
+        return []
+    idx = np.floor((t - t[0]) / p.window_s).astype(np.int64)
+    bounds = np.searchsorted(idx, np.arange(idx[-1] + 2))
+    out = []
+    for k in range(idx[-1] + 1):
+        lo, hi = bounds[k], bounds[k + 1]
+        m = sig.selected[lo:hi]
+        n_used = int(m.sum())
+        start = t[0] + k * p.window_s
+        end = min(start + p.window_s, float(t[-1]))
+        if n_used == 0:
+            out.append(PaperWindow(start, end, 0, None, None, None))
+            continue
+        ax = float(np.mean(sig.ax_mps2[lo:hi][m]))
+        ay = float(np.mean(sig.ay_mps2[lo:hi][m]))
+        psi = alpha_est_closed_form(ax, ay)
+        num, _ = alpha_est_argmin(ax, ay)
+        fb = (float(np.mean(sig.fb1_n[lo:hi][m])), float(np.mean(sig.fb2_n[lo:hi][m])))
+        out.append(PaperWindow(start, end, n_used, psi, num, fb))
+    return out
+
+
+def mean_ft(fb_mean: tuple[float, float], alpha_deg: float) -> float:
+    """Mean F_T (eq. 3) from the mean gauge forces at ``alpha_deg``."""
+    a = math.radians(alpha_deg)
+    return math.sin(a) * fb_mean[0] + math.cos(a) * fb_mean[1]

@@ -1,0 +1,239 @@
+"""Whole crank revolutions: per-revolution means with gravity projected out.
+
+The crank angle φ is the integral of the gyro rate. In IMU axes a vector fixed
+in the world (gravity, the bike's acceleration) turns as ``e^{−iθ}``. Over an
+exact revolution its plain mean is zero, but the bike's acceleration changes
+within a revolution, and a gyro scale error or bias makes the measured
+revolution slightly longer or shorter than the true one; both leave a
+residue of the form ``(W0 + W1·ϑ)·e^{−iφ}`` (ϑ the phase within the
+revolution, from −½ to ½). So each revolution gets a small weighted least
+squares on the basis ``{1, e^{−iφ}, ϑ·e^{−iφ}}`` (weights dφ), and the
+coefficient on 1 is its "mean". The operation is linear, so the mean of the
+model ``a = b + c·z`` (``z = −ω² + i·ω̇`` per sample) is ``b + c·mean(z)``:
+the regression across revolutions stays exact.
+
+The same function serves the batch path (one call) and the online path (one
+call per chunk, with the carry of the unfinished revolution), so both see the
+same revolutions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+TWO_PI = 2.0 * np.pi
+
+#: One row per complete revolution: ``ax_g + i·ay_g`` the mean specific force
+#: (G), ``zr + i·zi`` the mean of ``−ω² + i·ω̇`` (rad²/s², rad/s²), ``m2`` the
+#: plain angle-weighted mean ω², ``weight_rad`` the measured angle (≈ 2π).
+REV_DTYPE = np.dtype([
+    ("t_start_s", "f8"), ("t_end_s", "f8"), ("ax_g", "f8"), ("ay_g", "f8"),
+    ("zr", "f8"), ("zi", "f8"), ("m2", "f8"), ("weight_rad", "f8"), ("n_samples", "i8"),
+])
+
+_N_SUMS = 23
+
+
+@dataclass(frozen=True)
+class RevCarry:
+    """The unfinished revolution between two chunks (plain floats)."""
+
+    last_t_s: float = float("nan")
+    last_omega: float = 0.0
+    last_a: complex = 0j
+    last_ok: bool = False
+    phase_rad: float = 0.0
+    sums: tuple[float, ...] = (0.0,) * _N_SUMS
+    t_start_s: float = float("nan")
+    n_samples: int = 0
+
+
+def _moments(w, wdot, om2, ax, ay, ph):
+    """Per-sample terms of the Gram matrix and projections, shape (n, 23)."""
+    c, s = np.cos(ph), np.sin(ph)  # e^{+iφ} = c + i s (conjugate of the basis e^{−iφ})
+    vt = ph / TWO_PI - 0.5
+    wc, ws = w * c, w * s
+    out = np.empty((w.size, _N_SUMS))
+    # Gram: Σw, Σw·e^{−iφ} (re, im), Σw·ϑ·e^{−iφ} (re, im), Σw·ϑ, Σw·ϑ²
+    out[:, 0] = w
+    out[:, 1] = wc
+    out[:, 2] = -ws
+    out[:, 3] = wc * vt
+    out[:, 4] = -ws * vt
+    out[:, 5] = w * vt
+    out[:, 6] = w * vt * vt
+    # projections of a = ax + i·ay: Σw·a, Σw·e^{iφ}·a, Σw·ϑ·e^{iφ}·a
+    out[:, 7] = w * ax
+    out[:, 8] = w * ay
+    out[:, 9] = wc * ax - ws * ay
+    out[:, 10] = wc * ay + ws * ax
+    out[:, 11] = out[:, 9] * vt
+    out[:, 12] = out[:, 10] * vt
+    # of ω² (real): Σw·ω², Σw·e^{iφ}·ω², Σw·ϑ·e^{iφ}·ω²
+    out[:, 13] = w * om2
+    out[:, 14] = wc * om2
+    out[:, 15] = ws * om2
+    out[:, 16] = out[:, 14] * vt
+    out[:, 17] = out[:, 15] * vt
+    # of ω̇ with weight w (w·ω̇ = Δ(ω²)/2, which telescopes: no Σ(Δω)² bias)
+    out[:, 18] = wdot
+    out[:, 19] = c * wdot
+    out[:, 20] = s * wdot
+    out[:, 21] = out[:, 19] * vt
+    out[:, 22] = out[:, 20] * vt
+    return out
+
+
+def _means(sums: np.ndarray):
+    """Solve each revolution's 3×3 weighted least squares; the coefficients on 1."""
+    k = sums.shape[0]
+    g = np.empty((k, 3, 3), dtype=complex)
+    e1 = sums[:, 1] + 1j * sums[:, 2]  # Σw·e^{−iφ}
+    e2 = sums[:, 3] + 1j * sums[:, 4]  # Σw·ϑ·e^{−iφ}
+    g[:, 0, 0] = sums[:, 0]
+    g[:, 0, 1] = e1
+    g[:, 0, 2] = e2
+    g[:, 1, 0] = np.conj(e1)
+    g[:, 1, 1] = sums[:, 0]
+    g[:, 1, 2] = sums[:, 5]
+    g[:, 2, 0] = np.conj(e2)
+    g[:, 2, 1] = sums[:, 5]
+    g[:, 2, 2] = sums[:, 6]
+    rhs = np.empty((k, 3, 3), dtype=complex)
+    rhs[:, 0, 0] = sums[:, 7] + 1j * sums[:, 8]
+    rhs[:, 1, 0] = sums[:, 9] + 1j * sums[:, 10]
+    rhs[:, 2, 0] = sums[:, 11] + 1j * sums[:, 12]
+    rhs[:, 0, 1] = sums[:, 13]
+    rhs[:, 1, 1] = sums[:, 14] + 1j * sums[:, 15]
+    rhs[:, 2, 1] = sums[:, 16] + 1j * sums[:, 17]
+    rhs[:, 0, 2] = sums[:, 18]
+    rhs[:, 1, 2] = sums[:, 19] + 1j * sums[:, 20]
+    rhs[:, 2, 2] = sums[:, 21] + 1j * sums[:, 22]
+    beta = np.linalg.solve(g, rhs)
+    return beta[:, 0, 0], beta[:, 0, 1], beta[:, 0, 2]
+
+
+def revolutions(t_s: np.ndarray, omega_rad_s: np.ndarray, ax_g: np.ndarray, ay_g: np.ndarray,
+                ok: np.ndarray, carry: RevCarry | None = None,
+                gap_s: float = 0.05) -> tuple[np.ndarray, RevCarry]:
+    """Cut samples into complete crank revolutions and take their means.
+
+    Parameters
+    ----------
+    t_s, omega_rad_s, ax_g, ay_g : ndarray, shape (n,)
+        Time (s), gyro z rate (rad/s), specific force along IMU x, y (G).
+    ok : ndarray of bool, shape (n,)
+        Samples usable at all (pedalling forward fast enough, nothing saturated).
+        A revolution holds only consecutive usable samples with no time gap.
+    carry : RevCarry, optional
+        From the previous call; None starts afresh.
+    gap_s : float
+        A step in time longer than this breaks the revolution in progress.
+
+    Returns
+    -------
+    rows : ndarray, shape (k,), dtype REV_DTYPE
+    carry : RevCarry
+    """
+    carry = carry or RevCarry()
+    t = np.asarray(t_s, dtype=float)
+    n = t.size
+    if n == 0:
+        return np.zeros(0, REV_DTYPE), carry
+    om = np.asarray(omega_rad_s, dtype=float)
+    ok = np.asarray(ok, dtype=bool)
+    prev_t = np.concatenate(([carry.last_t_s], t[:-1]))
+    prev_om = np.concatenate(([carry.last_omega], om[:-1]))
+    prev_ok = np.concatenate(([carry.last_ok], ok[:-1]))
+    with np.errstate(invalid="ignore"):
+        dt = t - prev_t
+        cont = ok & prev_ok & (dt > 0) & (dt <= gap_s)
+    # each interval (t_{i-1}, t_i] is taken at its middle (trapezoid rule), so that
+    # ω², ω̇ and a refer to the same instant: w = ω_mid·Δt and w·ω̇ = Δ(ω²)/2,
+    # which telescopes (ω·Δω would bias the mean ω̇ by Σ(Δω)²/2)
+    om_mid = 0.5 * (om + prev_om)
+    w = np.where(cont, om_mid * np.where(cont, dt, 0.0), 0.0)
+    cont &= w < np.pi  # absurd steps break too
+    w = np.where(cont, w, 0.0)
+    wdot = np.where(cont, 0.5 * (om * om - prev_om * prev_om), 0.0)
+    ax = np.asarray(ax_g, dtype=float)
+    ay = np.asarray(ay_g, dtype=float)
+    ax_mid = 0.5 * (ax + np.concatenate(([carry.last_a.real], ax[:-1])))
+    ay_mid = 0.5 * (ay + np.concatenate(([carry.last_a.imag], ay[:-1])))
+    om2_mid = 0.5 * (om * om + prev_om * prev_om)
+
+    cont0 = bool(cont[0])
+    # segment 0 continues the carry's revolution when cont[0]
+    seg = np.cumsum(~cont) - (0 if cont0 else 1)
+    cw = np.cumsum(w)
+    starts = np.flatnonzero(~cont)
+    first_idx = np.concatenate(([0], starts)) if cont0 else starts
+    theta = cw - (cw[first_idx] - w[first_idx])[seg]
+    if cont0:
+        theta[seg == 0] += carry.phase_rad
+    mid = theta - 0.5 * w  # a sample belongs to the revolution of its interval's middle
+    k = np.floor(mid / TWO_PI).astype(np.int64)
+    ph = mid - TWO_PI * k
+    last_idx = np.concatenate((first_idx[1:] - 1, [n - 1]))
+    k_last = k[last_idx]
+    # the last revolution of a segment is complete only if the segment went past its end
+    k_done = np.floor(theta[last_idx] / TWO_PI).astype(np.int64)
+    n_bins = k_last + 1
+    gbase = np.concatenate(([0], np.cumsum(n_bins)[:-1]))
+    gid = gbase[seg] + k
+
+    mom = _moments(w, wdot, om2_mid, ax_mid, ay_mid, ph)
+    run = np.flatnonzero(np.diff(gid, prepend=-1))
+    uniq = gid[run]
+    sums = np.add.reduceat(mom, run, axis=0)
+    counts = np.diff(np.append(run, n))
+    t_first = t[run]
+    t_last = t[np.append(run[1:] - 1, n - 1)]
+    seg_of = seg[run]
+    k_of = k[run]
+    if cont0:  # the carried revolution is bin 0 (it may get no new sample at all)
+        if uniq[0] != 0:
+            sums = np.vstack((np.zeros((1, _N_SUMS)), sums))
+            counts = np.concatenate(([0], counts))
+            t_first = np.concatenate(([carry.t_start_s], t_first))
+            t_last = np.concatenate(([carry.last_t_s], t_last))
+            seg_of = np.concatenate(([0], seg_of))
+            k_of = np.concatenate(([0], k_of))
+            run = np.concatenate(([0], run))
+        sums[0] += np.asarray(carry.sums)
+        counts[0] += carry.n_samples
+        t_first[0] = carry.t_start_s
+
+    done = (k_of < k_done[seg_of]) & (sums[:, 0] > 0)
+    idx = np.flatnonzero(done)
+    rows = np.zeros(idx.size, REV_DTYPE)
+    if idx.size:
+        s = sums[idx]
+        m_a, m_w2, m_wd = _means(s)
+        z = -m_w2 + 1j * m_wd
+        rows["ax_g"] = m_a.real
+        rows["ay_g"] = m_a.imag
+        rows["zr"] = z.real
+        rows["zi"] = z.imag
+        rows["m2"] = s[:, 13] / s[:, 0]
+        rows["weight_rad"] = s[:, 0]
+        rows["n_samples"] = counts[idx]
+        rows["t_start_s"] = t_first[idx]
+        rows["t_end_s"] = t_last[idx]
+
+    # the carry: the unfinished revolution of the last segment, if still open
+    if ok[-1]:
+        last = run.size - 1
+        if done[last]:  # closed within the very last sample: start the next one empty
+            new = RevCarry(float(t[-1]), float(om[-1]), complex(ax[-1], ay[-1]), True,
+                           float(theta[-1] - TWO_PI * (k[-1] + 1)), (0.0,) * _N_SUMS,
+                           float(t[-1]), 0)
+        else:
+            new = RevCarry(float(t[-1]), float(om[-1]), complex(ax[-1], ay[-1]), True,
+                           float(theta[-1] - TWO_PI * k[-1]), tuple(sums[last].tolist()),
+                           float(t_first[last]), int(counts[last]))
+    else:
+        new = RevCarry(float(t[-1]), float(om[-1]), complex(ax[-1], ay[-1]), False)
+    return rows, new

@@ -1,0 +1,162 @@
+"""The robust method: a least-squares fit across whole crank revolutions.
+
+Per revolution k, the angle-weighted mean specific force in IMU axes is
+(spec/estimator.md, with gravity cancelled by the whole revolution)::
+
+    ā_k = b + (ρ/g)·e^{−iψ}·(−m2_k + i·m1_k)        (complex: x + i·y, in G)
+
+with ``m2 = mean ω²``, ``m1 = mean ω̇``, ``b`` the accelerometer bias and
+``ψ = α + β − δ`` the paper's α_est (eqs. 8–10). Writing ``z_k = −m2_k + i·m1_k``
+and ``c = (ρ/g)·e^{−iψ}``, the model ``ā = b + c·z`` is linear in the two
+complex unknowns; revolutions at different cadence separate b from c.
+A gyro scale error multiplies ω² by (1+s)²: it changes |c|, not its angle.
+
+Everything the fit needs is six sums (:class:`Stats`), so the online
+estimator keeps bounded memory and gives the batch answer on the same data.
+A weak prior on b (``bias_prior_g``, the part's specification) keeps the
+answer defined when the cadence never changes, with the large σ that goes
+with it.
+"""
+
+from __future__ import annotations
+
+import cmath
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+G_DEFAULT_S2 = 0.01 ** 2  # starting residual variance, G²
+
+
+@dataclass(frozen=True)
+class RobustParams:
+    """Settings of the robust and online estimators (defaults in brackets).
+
+    omega_min_rad_s : slowest crank rate kept in a revolution [3 rad/s ≈ 29 rpm]
+    gap_s : a longer step in device time breaks the revolution [0.05 s]
+    bias_prior_g : 1σ of the accelerometer bias assumed before any data [0.05 G]
+    forget_revs : time constant of exponential forgetting, revolutions [None: off]
+    jump_min_deg : smallest change of α the detector is tuned to [1°]
+    cusum_h, cusum_clip : CUSUM threshold and clip, in σ of one revolution [10, 4]
+    settle_revs : revolutions after a start or reset before detection runs [60]
+    ring_revs : recent revolutions kept to refit from a change point [1024]
+    min_revs : fewer revolutions than this gives a warning [30]
+    sigma_warn_deg : a larger σ gives a warning [0.5°]
+    """
+
+    omega_min_rad_s: float = 3.0
+    gap_s: float = 0.05
+    bias_prior_g: float = 0.05
+    forget_revs: float | None = None
+    jump_min_deg: float = 1.0
+    cusum_h: float = 10.0
+    cusum_clip: float = 4.0
+    settle_revs: int = 60
+    ring_revs: int = 1024
+    min_revs: int = 30
+    sigma_warn_deg: float = 0.5
+
+
+@dataclass(frozen=True)
+class Stats:
+    """Sufficient statistics of the per-revolution regression (weighted counts)."""
+
+    n: float = 0.0
+    s_z: complex = 0j
+    s_zz: float = 0.0
+    s_y: complex = 0j
+    s_zy: complex = 0j  # Σ conj(z)·y
+    s_yy: float = 0.0
+
+    def add(self, z: complex, y: complex, forget: float = 1.0) -> Stats:
+        """Forget by ``forget`` then add one revolution."""
+        f = forget
+        return Stats(f * self.n + 1.0, f * self.s_z + z, f * self.s_zz + abs(z) ** 2,
+                     f * self.s_y + y, f * self.s_zy + z.conjugate() * y,
+                     f * self.s_yy + abs(y) ** 2)
+
+    @staticmethod
+    def from_rows(z: np.ndarray, y: np.ndarray) -> Stats:
+        """Sums over arrays of revolutions (no forgetting)."""
+        return Stats(float(z.size), complex(z.sum()), float(np.sum(np.abs(z) ** 2)),
+                     complex(y.sum()), complex(np.sum(np.conj(z) * y)),
+                     float(np.sum(np.abs(y) ** 2)))
+
+
+@dataclass(frozen=True)
+class Fit:
+    """Solution of the regression.
+
+    b, c : complex, G and G/(rad/s)²; s2 : residual variance per axis, G²;
+    var_b, var_c : variance of each real component of b and c.
+    """
+
+    b: complex
+    c: complex
+    s2: float
+    var_b: float
+    var_c: float
+    n: float
+
+    @property
+    def psi_deg(self) -> float:
+        """ψ = α_est = −arg(c), degrees."""
+        return math.degrees(-cmath.phase(self.c))
+
+    @property
+    def sigma_psi_deg(self) -> float:
+        """1σ of ψ from the residuals, degrees (inf when c is 0)."""
+        ac = abs(self.c)
+        return math.degrees(math.sqrt(self.var_c) / ac) if ac > 0 else math.inf
+
+    @property
+    def rho_m(self) -> float:
+        """|c|·g: the radius the fit sees, metres (a gyro scale error shows here)."""
+        return abs(self.c) * 9.80665
+
+
+def solve(st: Stats, b0: complex = 0j, lam_b: float = 1.0 / 0.05 ** 2,
+          iterations: int = 2) -> Fit | None:
+    """Least squares of ``ā = b + c·z`` with the prior ``b ~ N(b0, 1/lam_b)`` per axis.
+
+    Parameters
+    ----------
+    st : Stats
+    b0 : complex
+        Prior mean of the bias, G.
+    lam_b : float
+        Prior information on each component of b, 1/G².
+
+    Returns
+    -------
+    Fit or None (no revolutions).
+    """
+    n = st.n
+    if n <= 0:
+        return None
+    dof = 2.0 * n - 4.0
+    s2 = G_DEFAULT_S2
+    for _ in range(max(1, iterations)):
+        lp = s2 * lam_b  # the prior as pseudo-revolutions
+        nn = n + lp
+        rhs_b = st.s_y + lp * b0
+        det = nn * st.s_zz - abs(st.s_z) ** 2
+        if det <= 0:
+            return None
+        c = (nn * st.s_zy - st.s_z.conjugate() * rhs_b) / det
+        b = (st.s_zz * rhs_b - st.s_z * st.s_zy) / det
+        rss = (st.s_yy - 2.0 * (b * st.s_y.conjugate()).real
+               - 2.0 * (c * st.s_zy.conjugate()).real + n * abs(b) ** 2
+               + 2.0 * (b.conjugate() * c * st.s_z).real + abs(c) ** 2 * st.s_zz)
+        if dof > 0:
+            s2 = max(rss / dof, 1e-14)
+        var_c = s2 * nn / det
+        var_b = s2 * st.s_zz / det
+    return Fit(b, c, s2, var_b, var_c, n)
+
+
+def window_psi_deg(z: np.ndarray, y: np.ndarray, b: complex) -> float:
+    """ψ of a subset of revolutions with the bias held at ``b``, degrees."""
+    c = complex(np.sum(np.conj(z) * (y - b)) / np.sum(np.abs(z) ** 2))
+    return math.degrees(-cmath.phase(c))

@@ -1,0 +1,462 @@
+"""Link, reader thread, commands and unplug, against a tiny responder on a real pty.
+
+The responder is a few lines of firmware written here (not the fake meter),
+so these tests pin the gateway's side of the protocol on their own.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import threading
+import time
+import tty
+
+import pytest
+
+from pedalcal.gateway.commands import CommandClient
+from pedalcal.gateway.dispatch import Event, Listener
+from pedalcal.gateway.errors import CommandTimeout, DeviceError, LinkError, UsageError
+from pedalcal.gateway.gateway import Gateway
+from pedalcal.gateway.link import LinkLost, SerialLink
+from pedalcal.gateway.sinks.capture import CaptureSink
+from pedalcal.protocol import (
+    Ack,
+    AckResult,
+    Calibration,
+    Command,
+    GetCalibration,
+    GetInfo,
+    Info,
+    Sample,
+    SetCalibration,
+    SetStream,
+    StreamDecoder,
+    ZeroOffset,
+    calibration_from_units,
+    decode_capture,
+    encode,
+)
+
+INFO = Info(0x00ABCDEF, 2, 1, 4, 0, 100, "PM-1")
+
+
+class Responder:
+    """Minimal firmware on the master side of a pty, behind a stable symlink.
+
+    ``ignore`` drops the next N commands (no ACK); ``results`` forces an ACK
+    result per command type; ``zero_delay_s`` is how long ZERO_OFFSET takes.
+    """
+
+    def __init__(self, tmp_path, ignore=0, results=None, zero_delay_s=0.0, reply=True):
+        self.link_path = str(tmp_path / "unit")
+        self.ignore = ignore
+        self.results = dict(results or {})
+        self.zero_delay_s = zero_delay_s
+        self.reply = reply
+        self.calibration = calibration_from_units(65.19, 0.24, 175.0, 10.0, valid=0b011)
+        self.commands: list[Command] = []
+        self.got_command = threading.Condition()
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self.master = None
+        self._thread = None
+
+    def start(self):
+        self._plug()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        return self.link_path
+
+    def _plug(self):
+        master, slave = os.openpty()
+        tty.setraw(master)
+        with self._lock:
+            self.master, self.slave = master, slave
+            if os.path.lexists(self.link_path):
+                os.unlink(self.link_path)
+            os.symlink(os.ttyname(slave), self.link_path)
+
+    def unplug(self):
+        with self._lock:
+            os.unlink(self.link_path)
+            os.close(self.master)
+            os.close(self.slave)
+            self.master = None
+
+    def replug(self):
+        self._plug()
+
+    def stop(self):
+        self._stop.set()
+        self._thread.join(2)
+        if self.master is not None:
+            self.unplug()
+
+    def send(self, data: bytes):
+        with self._lock:
+            os.write(self.master, data)
+
+    def _run(self):
+        decoder = StreamDecoder()
+        while not self._stop.is_set():
+            master = self.master
+            if master is None:
+                self._stop.wait(0.01)
+                continue
+            try:
+                ready, _, _ = select.select([master], [], [], 0.02)
+                data = os.read(master, 4096) if ready else b""
+            except OSError:
+                self._stop.wait(0.01)  # unplugged under us
+                continue
+            for cmd in decoder.feed(data):
+                with self.got_command:
+                    self.commands.append(cmd)
+                    self.got_command.notify_all()
+                if self.ignore:
+                    self.ignore -= 1
+                    continue
+                try:
+                    self.send(self._answer(cmd))
+                except OSError:
+                    pass
+
+    def _answer(self, cmd: Command) -> bytes:
+        result = self.results.get(cmd.TYPE, AckResult.OK)
+        out = b""
+        if result == AckResult.OK and self.reply:
+            if isinstance(cmd, GetInfo):
+                out += encode(INFO)
+            elif isinstance(cmd, GetCalibration):
+                out += encode(self.calibration)
+            elif isinstance(cmd, SetCalibration):
+                c = self.calibration
+                self.calibration = Calibration(
+                    cmd.alpha_100udeg if cmd.mask & 1 else c.alpha_100udeg,
+                    cmd.beta_100udeg if cmd.mask & 2 else c.beta_100udeg,
+                    cmd.crank_length_100um if cmd.mask & 4 else c.crank_length_100um,
+                    cmd.imu_offset_10um if cmd.mask & 8 else c.imu_offset_10um,
+                    c.zero_fb1_gf, c.zero_fb2_gf, c.valid | (cmd.mask & 3),
+                )
+                out += encode(self.calibration)
+            elif isinstance(cmd, ZeroOffset):
+                self._stop.wait(self.zero_delay_s)
+                c = self.calibration
+                self.calibration = Calibration(c.alpha_100udeg, c.beta_100udeg,
+                                               c.crank_length_100um, c.imu_offset_10um,
+                                               12, -34, c.valid | 4)
+                out += encode(self.calibration)
+        return out + encode(Ack(cmd.TYPE, cmd.command_seq, int(result)))
+
+
+def sample(seq: int, t_us: int | None = None) -> Sample:
+    t_us = seq * 10_000 if t_us is None else t_us
+    return Sample(seq % 65536, t_us % (1 << 32), 1000 + seq, -500, 0, 1000, 0, 0, 0,
+                  360_000, 0)
+
+
+class Recorder(Listener):
+    """Keeps everything it is given; `seen` wakes waiters."""
+
+    def __init__(self):
+        self.raw = bytearray()
+        self.messages = []
+        self.events: list[Event] = []
+        self.started = 0
+        self.stopped = 0
+
+    def on_start(self, gateway):
+        self.started += 1
+
+    def on_raw(self, data, t_host_s):
+        self.raw += data
+
+    def on_message(self, message, t_host_s):
+        self.messages.append(message)
+
+    def on_event(self, event):
+        self.events.append(event)
+
+    def stop(self):
+        self.stopped += 1
+
+    def samples(self):
+        return [m for m in self.messages if isinstance(m, Sample)]
+
+    def kinds(self):
+        return [e.kind for e in self.events]
+
+
+@pytest.fixture
+def unit(tmp_path):
+    r = Responder(tmp_path)
+    yield r
+    r.stop()
+
+
+def make_gateway(path, *listeners, **kw):
+    kw.setdefault("reconnect_s", 0.1)
+    return Gateway(path, listeners=list(listeners), **kw)
+
+
+# -- the link ----------------------------------------------------------------------
+
+
+def test_link_loop_url_round_trip():
+    link = SerialLink("loop://", read_timeout_s=0.01)
+    assert not link.is_open
+    link.open()
+    try:
+        link.write(b"\x01\x02\x03")
+        got = b""
+        deadline = time.monotonic() + 1
+        while len(got) < 3 and time.monotonic() < deadline:
+            got += link.read()
+        assert got == b"\x01\x02\x03"
+    finally:
+        link.close()
+    with pytest.raises(LinkLost):
+        link.write(b"x")
+
+
+def test_link_cannot_open_says_why(tmp_path):
+    link = SerialLink(str(tmp_path / "nope"))
+    with pytest.raises(LinkError, match="cannot open .*nope"):
+        link.open()
+    with pytest.raises(LinkError):
+        Gateway(str(tmp_path / "nope")).start()
+
+
+def test_constructor_opens_nothing(tmp_path):
+    before = threading.active_count()
+    gw = Gateway(str(tmp_path / "not-there"))
+    assert threading.active_count() == before
+    assert not gw.link.is_open
+
+
+# -- reader, dispatcher, handshake ----------------------------------------------------
+
+
+def test_connect_asks_info_and_calibration_and_passes_bytes_through(unit):
+    path = unit.start()
+    rec = Recorder()
+    gw = make_gateway(path, rec)
+    gw.start()
+    try:
+        assert gw.info == INFO
+        assert gw.calibration == unit.calibration
+        asked = {type(c) for c in unit.commands}
+        assert {GetInfo, GetCalibration} <= asked and SetStream not in asked
+        sent = b"".join(encode(sample(i)) for i in range(200))
+        sent_garbage = b"\x13\x37garbage\x00" + encode(sample(200))
+        unit.send(sent)
+        unit.send(sent_garbage)
+        assert gw.wait_for(lambda: len(rec.samples()) == 201, 3)
+    finally:
+        gw.stop()
+    got = rec.samples()
+    assert got == [sample(i) for i in range(201)]
+    assert [s.t_device_us for s in got] == [i * 10_000 for i in range(201)]
+    # the listener saw every byte exactly: replies to our commands, samples, garbage
+    assert bytes(rec.raw).endswith(sent + sent_garbage)
+    assert gw.decoder.stats.errors.total() == 1
+    assert rec.started == 1 and rec.stopped == 1
+    assert rec.kinds()[0] == "connected"
+    assert not gw.running
+    # the clock mapping is live: samples are 10 ms apart on the host too, roughly
+    assert gw.clock.ready
+
+
+def test_start_stream_sends_set_stream(unit):
+    gw = make_gateway(unit.start(), start_stream=True)
+    gw.start()
+    gw.stop()
+    assert any(isinstance(c, SetStream) and c.enable == 1 for c in unit.commands)
+
+
+def test_silent_unit_is_a_warning_not_an_error(tmp_path):
+    r = Responder(tmp_path, ignore=1000)
+    path = r.start()
+    rec = Recorder()
+    gw = make_gateway(path, rec)
+    try:
+        gw.start(hello_timeout_s=3)
+        assert gw.hello_done.is_set()
+        assert gw.info is None
+        warnings = [e for e in rec.events if e.kind == "no_answer"]
+        assert {e.data["command"] for e in warnings} == {"get_info", "get_calibration"}
+        assert sum(isinstance(c, GetInfo) for c in r.commands) == 3
+    finally:
+        gw.stop()
+        r.stop()
+
+
+# -- commands ---------------------------------------------------------------------------
+
+
+def test_commands_answered(unit):
+    gw = make_gateway(unit.start())
+    with gw:
+        c = gw.commands
+        assert c.get_info() == INFO
+        assert c.get_calibration().alpha_deg == pytest.approx(65.19)
+        stored = c.set_calibration(alpha_deg=66.5, imu_offset_mm=9.87)
+        assert stored.alpha_deg == pytest.approx(66.5)
+        assert stored.imu_offset_mm == pytest.approx(9.87)
+        assert stored.beta_deg == pytest.approx(0.24)  # not in the mask: unchanged
+        last = unit.commands[-1]
+        assert isinstance(last, SetCalibration) and last.mask == 0b1001
+        zeroed = c.zero_offset()
+        assert (zeroed.zero_fb1_gf, zeroed.zero_fb2_gf) == (12, -34)
+        assert c.set_stream(True).ok
+        assert gw.calibration == zeroed  # the gateway keeps the latest seen
+        with pytest.raises(UsageError):
+            c.set_calibration()
+        with pytest.raises(UsageError):
+            c.set_calibration(alpha_deg=1e9)  # does not fit an i32 of 0.0001 deg
+
+
+def test_command_retried_when_first_is_ignored(tmp_path):
+    r = Responder(tmp_path)
+    gw = make_gateway(r.start())
+    with gw:
+        r.ignore = 1
+        t0 = time.monotonic()
+        assert gw.commands.get_info() == INFO
+        took = time.monotonic() - t0
+        assert gw.commands.stats["retries"] == 1
+        assert 0.19 <= took < 1.0  # one 200 ms timeout, then the answer
+        seqs = [c.command_seq for c in r.commands if isinstance(c, GetInfo)]
+        assert len(set(seqs[-2:])) == 2  # every attempt has its own seq
+    r.stop()
+
+
+def test_command_timeout_after_all_retries(tmp_path):
+    r = Responder(tmp_path)
+    gw = make_gateway(r.start())
+    with gw:
+        r.ignore = 100
+        n0 = len(r.commands)
+        t0 = time.monotonic()
+        with pytest.raises(CommandTimeout, match="GET_CALIBRATION after 4 tries of 200 ms"):
+            gw.commands.get_calibration()
+        assert 0.75 < time.monotonic() - t0 < 2.0
+        with r.got_command:
+            r.got_command.wait_for(lambda: len(r.commands) - n0 >= 4, 1)
+        assert len(r.commands) - n0 == 4
+    r.stop()
+
+
+def test_ack_without_reply_is_retried(tmp_path):
+    r = Responder(tmp_path, reply=False)
+    gw = make_gateway(r.start())
+    with gw, pytest.raises(CommandTimeout):
+        gw.commands.get_info()
+    assert gw.commands.stats["retries"] == 3
+    r.stop()
+
+
+@pytest.mark.parametrize("result, text", [
+    (AckResult.BAD_LENGTH, "bad length"),
+    (AckResult.BAD_VALUE, "out of its range"),
+    (AckResult.REFUSED, "crank moved"),
+    (AckResult.FLASH_ERROR, "flash"),
+    (AckResult.UNKNOWN_COMMAND, "does not know ZERO_OFFSET"),
+])
+def test_each_ack_result_has_a_clear_error(tmp_path, result, text):
+    r = Responder(tmp_path, results={ZeroOffset.TYPE: result})
+    gw = make_gateway(r.start())
+    with gw:
+        with pytest.raises(DeviceError, match=text) as info:
+            gw.commands.zero_offset()
+        assert info.value.result == result
+        assert info.value.exit_code == 3
+        assert gw.commands.stats["retries"] == 0  # an answer is not retried
+    r.stop()
+
+
+def test_zero_offset_waits_up_to_3_s(tmp_path):
+    r = Responder(tmp_path, zero_delay_s=1.0)
+    gw = make_gateway(r.start())
+    with gw:
+        assert gw.commands.zero_offset().valid & 4
+        assert gw.commands.stats["retries"] == 0
+    r.stop()
+
+
+def test_command_client_on_a_dead_link():
+    def write(data):
+        raise LinkLost("not connected")
+
+    client = CommandClient(write, retries=1, timeouts_s={GetInfo.TYPE: 0.01})
+    with pytest.raises(CommandTimeout, match="last write failed: not connected"):
+        client.get_info()
+
+
+# -- unplug ------------------------------------------------------------------------------
+
+
+def _send_run(unit, first, n, t0_us=0):
+    unit.send(b"".join(encode(sample(first + i, t0_us + (first + i) * 10_000))
+                       for i in range(n)))
+
+
+def test_unplug_reconnects_and_counts_the_gap(unit, tmp_path):
+    path = unit.start()
+    rec = Recorder()
+    cap = CaptureSink(tmp_path / "c.bin")
+    gw = make_gateway(path, rec, cap)
+    gw.start()
+    try:
+        _send_run(unit, 0, 50)
+        assert gw.wait_for(lambda: len(rec.samples()) == 50, 3)
+        t_last = time.monotonic()
+        unit.unplug()
+        assert gw.wait_for(lambda: "disconnected" in rec.kinds(), 3)
+        assert not gw.connected.is_set()
+        unit.replug()
+        assert gw.wait_for(lambda: "reconnected" in rec.kinds(), 3)
+        assert gw.wait_for(lambda: gw.hello_done.is_set(), 3)
+        # a running unit: its counter and clock moved on while unplugged
+        skipped = round((time.monotonic() - t_last) * 100) + 20
+        _send_run(unit, 50 + skipped, 50)
+        assert gw.wait_for(lambda: len(rec.samples()) == 100, 3)
+    finally:
+        gw.stop()
+    assert gw.stats.disconnects == 1 and gw.stats.gaps == 1
+    assert gw.stats.gap_lost_samples == skipped
+    assert gw.lost_samples == skipped
+    assert gw.decoder.stats.lost_samples == 0  # the decoder was reset, not confused
+    gap = next(e for e in rec.events if e.kind == "gap")
+    assert gap.data["lost_samples"] == skipped and not gap.data["restarted"]
+    got = rec.samples()
+    assert got[50].lost_before == skipped
+    assert got[50].t_device_us == (50 + skipped) * 10_000
+    # nothing recorded before the unplug was lost: the capture holds all 100 samples
+    cap_samples = decode_capture((tmp_path / "c.bin").read_bytes()).samples
+    assert list(cap_samples["seq"]) == [s.seq for s in got]
+
+
+def test_unit_restarted_during_unplug_keeps_device_time_monotonic(unit):
+    path = unit.start()
+    rec = Recorder()
+    gw = make_gateway(path, rec)
+    gw.start()
+    try:
+        _send_run(unit, 0, 30, t0_us=4_000_000_000)
+        assert gw.wait_for(lambda: len(rec.samples()) == 30, 3)
+        unit.unplug()
+        assert gw.wait_for(lambda: "disconnected" in rec.kinds(), 3)
+        unit.replug()
+        assert gw.wait_for(lambda: gw.hello_done.is_set() and gw.connected.is_set(), 3)
+        _send_run(unit, 0, 30, t0_us=5_000)  # rebooted: seq and clock from zero
+        assert gw.wait_for(lambda: len(rec.samples()) == 60, 3)
+    finally:
+        gw.stop()
+    assert gw.stats.restarts == 1
+    t = [s.t_device_us for s in rec.samples()]
+    assert all(b > a for a, b in zip(t, t[1:], strict=False))
+    assert all(b - a == 10_000 for a, b in zip(t[30:], t[31:], strict=False))
+    gap = next(e for e in rec.events if e.kind == "gap")
+    assert gap.data["restarted"] and gap.data["lost_samples"] > 0
