@@ -236,8 +236,8 @@ def _robust(table: np.ndarray, geometry: Geometry, p: RobustParams,
     z = rows["zr"] + 1j * rows["zi"]
     y = rows["ax_g"] + 1j * rows["ay_g"]
     t0 = float(table["t_s"][0])
-    wid = np.floor((rows["t_end_s"] - t0) / window_s).astype(np.int64)
-    n_win = int(np.floor((float(table["t_s"][-1]) - t0) / window_s)) + 1
+    n_win = paper.n_windows(float(table["t_s"][-1]) - t0, window_s)
+    wid = np.minimum(np.floor((rows["t_end_s"] - t0) / window_s).astype(np.int64), n_win - 1)
     wins = []
     flip = 180.0 if state.flip else 0.0
     for k in range(n_win):

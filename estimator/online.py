@@ -110,7 +110,9 @@ def advance(state: OnlineState, chunk: np.ndarray, params: RobustParams | None =
     t = chunk["t_s"].astype(float)
     omega, ok, fb1, fb2 = table_signals(chunk, p)
     rows, st.carry = revolutions(t, omega, chunk["ax_g"], chunk["ay_g"], ok, state.carry,
-                                 gap_s=p.gap_s)
+                                 gap_s=p.gap_s,
+                                 wxy2_dps2=chunk["wx_dps"] ** 2 + chunk["wy_dps"] ** 2)
+    rows = rows[usable(rows, p)]
 
     # force integrals for the energy (eq. 15), rectangle rule backwards in time
     prev = np.empty_like(t)
@@ -136,6 +138,11 @@ def advance(state: OnlineState, chunk: np.ndarray, params: RobustParams | None =
         for k in range(rows.size):
             jumped |= _add_row(st, complex(zr[k], zi[k]), complex(yx[k], yy[k]), te[k], p)
     return st, rows, jumped
+
+
+def usable(rows: np.ndarray, p: RobustParams) -> np.ndarray:
+    """Revolutions the fit takes: the bike not turning, no hard acceleration."""
+    return (rows["turn_dps"] <= p.turn_max_dps) & (np.abs(rows["zi"]) <= p.omega_dot_max)
 
 
 def _add_row(st: OnlineState, z: complex, y: complex, t_end: float, p: RobustParams) -> bool:

@@ -173,10 +173,11 @@ def windows(sig: PaperSignals, p: PaperParams) -> list[PaperWindow]:
     t = sig.t_s
     if t.size == 0:
         return []
-    idx = np.floor((t - t[0]) / p.window_s).astype(np.int64)
-    bounds = np.searchsorted(idx, np.arange(idx[-1] + 2))
+    n_win = n_windows(float(t[-1] - t[0]), p.window_s)
+    idx = np.minimum(np.floor((t - t[0]) / p.window_s).astype(np.int64), n_win - 1)
+    bounds = np.searchsorted(idx, np.arange(n_win + 1))
     out = []
-    for k in range(idx[-1] + 1):
+    for k in range(n_win):
         lo, hi = bounds[k], bounds[k + 1]
         m = sig.selected[lo:hi]
         n_used = int(m.sum())
@@ -192,6 +193,11 @@ def windows(sig: PaperSignals, p: PaperParams) -> list[PaperWindow]:
         fb = (float(np.mean(sig.fb1_n[lo:hi][m])), float(np.mean(sig.fb2_n[lo:hi][m])))
         out.append(PaperWindow(start, end, n_used, psi, num, fb))
     return out
+
+
+def n_windows(span_s: float, window_s: float) -> int:
+    """Windows covering a span; a last sample exactly on a boundary joins the last one."""
+    return max(1, int(np.ceil(span_s / window_s - 1e-9)))
 
 
 def mean_ft(fb_mean: tuple[float, float], alpha_deg: float) -> float:

@@ -6,6 +6,8 @@ import numpy as np
 
 from pedalcal.protocol.messages import G_MPS2
 
+from .errors import NoUsableData
+
 KGF_N = G_MPS2
 
 
@@ -61,3 +63,40 @@ def energy_j(p_w: np.ndarray, t_s: np.ndarray) -> float:
     if p.size < 2:
         return 0.0
     return float(np.sum(0.5 * (p[1:] + p[:-1]) * np.diff(t)))
+
+
+def energy_error(fb1_n: np.ndarray, fb2_n: np.ndarray, omega_rad_s: np.ndarray, t_s: np.ndarray,
+                 alpha_deg: float, alpha_errors_deg: np.ndarray) -> np.ndarray:
+    """Relative energy error for errors of α (eq. 16; the paper's Fig. 7).
+
+    ``E_err(Δ) = (E(α + Δ) − E(α)) / E(α)``, with E from eqs. 1, 3 and 15
+    over the whole span. Since ``dF_T/dα = F_N``, the slope at 0 is
+    ``∫F_N·ω / ∫F_T·ω`` per radian: about 2 %/° when the radial force is
+    comparable to the tangential one.
+
+    Parameters
+    ----------
+    fb1_n, fb2_n, omega_rad_s, t_s : array_like, shape (n,)
+        Gauge forces (N), crank rate (rad/s), time (s).
+    alpha_deg : float
+        The reference α (the truth, or the best estimate).
+    alpha_errors_deg : array_like, shape (m,)
+
+    Returns
+    -------
+    ndarray, shape (m,)
+        Relative errors (0.02 is 2 %).
+    """
+    t = np.asarray(t_s, dtype=float)
+    if t.size < 2:
+        raise NoUsableData("need at least two samples")
+    om = np.asarray(omega_rad_s, dtype=float)
+    # E(a) = 2R·(sin a·∫F_B1 ω dt + cos a·∫F_B2 ω dt): two integrals serve every a
+    i1 = energy_j(np.asarray(fb1_n, dtype=float) * om, t)
+    i2 = energy_j(np.asarray(fb2_n, dtype=float) * om, t)
+    a0 = np.deg2rad(alpha_deg)
+    e0 = np.sin(a0) * i1 + np.cos(a0) * i2
+    if e0 == 0:
+        raise NoUsableData("no energy at the reference angle")
+    a = a0 + np.deg2rad(np.asarray(alpha_errors_deg, dtype=float))
+    return (np.sin(a) * i1 + np.cos(a) * i2 - e0) / e0

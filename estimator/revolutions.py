@@ -27,13 +27,15 @@ TWO_PI = 2.0 * np.pi
 
 #: One row per complete revolution: ``ax_g + i·ay_g`` the mean specific force
 #: (G), ``zr + i·zi`` the mean of ``−ω² + i·ω̇`` (rad²/s², rad/s²), ``m2`` the
-#: plain angle-weighted mean ω², ``weight_rad`` the measured angle (≈ 2π).
+#: plain angle-weighted mean ω², ``turn_dps`` the rms rate about IMU x and y
+#: (the bike turning or rocking), ``weight_rad`` the measured angle (≈ 2π).
 REV_DTYPE = np.dtype([
     ("t_start_s", "f8"), ("t_end_s", "f8"), ("ax_g", "f8"), ("ay_g", "f8"),
-    ("zr", "f8"), ("zi", "f8"), ("m2", "f8"), ("weight_rad", "f8"), ("n_samples", "i8"),
+    ("zr", "f8"), ("zi", "f8"), ("m2", "f8"), ("turn_dps", "f8"), ("weight_rad", "f8"),
+    ("n_samples", "i8"),
 ])
 
-_N_SUMS = 23
+_N_SUMS = 24
 
 
 @dataclass(frozen=True)
@@ -50,39 +52,40 @@ class RevCarry:
     n_samples: int = 0
 
 
-def _moments(w, wdot, om2, ax, ay, ph):
-    """Per-sample terms of the Gram matrix and projections, shape (n, 23)."""
+def _moments(w, wdot, om2, ax, ay, ph, wxy2):
+    """Per-sample terms of the Gram matrix and projections, shape (24, n)."""
     c, s = np.cos(ph), np.sin(ph)  # e^{+iφ} = c + i s (conjugate of the basis e^{−iφ})
     vt = ph / TWO_PI - 0.5
     wc, ws = w * c, w * s
-    out = np.empty((w.size, _N_SUMS))
+    out = np.empty((_N_SUMS, w.size))
     # Gram: Σw, Σw·e^{−iφ} (re, im), Σw·ϑ·e^{−iφ} (re, im), Σw·ϑ, Σw·ϑ²
-    out[:, 0] = w
-    out[:, 1] = wc
-    out[:, 2] = -ws
-    out[:, 3] = wc * vt
-    out[:, 4] = -ws * vt
-    out[:, 5] = w * vt
-    out[:, 6] = w * vt * vt
+    out[0] = w
+    out[1] = wc
+    out[2] = -ws
+    out[3] = wc * vt
+    out[4] = -ws * vt
+    out[5] = w * vt
+    out[6] = w * vt * vt
     # projections of a = ax + i·ay: Σw·a, Σw·e^{iφ}·a, Σw·ϑ·e^{iφ}·a
-    out[:, 7] = w * ax
-    out[:, 8] = w * ay
-    out[:, 9] = wc * ax - ws * ay
-    out[:, 10] = wc * ay + ws * ax
-    out[:, 11] = out[:, 9] * vt
-    out[:, 12] = out[:, 10] * vt
+    out[7] = w * ax
+    out[8] = w * ay
+    out[9] = wc * ax - ws * ay
+    out[10] = wc * ay + ws * ax
+    out[11] = out[9] * vt
+    out[12] = out[10] * vt
     # of ω² (real): Σw·ω², Σw·e^{iφ}·ω², Σw·ϑ·e^{iφ}·ω²
-    out[:, 13] = w * om2
-    out[:, 14] = wc * om2
-    out[:, 15] = ws * om2
-    out[:, 16] = out[:, 14] * vt
-    out[:, 17] = out[:, 15] * vt
+    out[13] = w * om2
+    out[14] = wc * om2
+    out[15] = ws * om2
+    out[16] = out[14] * vt
+    out[17] = out[15] * vt
     # of ω̇ with weight w (w·ω̇ = Δ(ω²)/2, which telescopes: no Σ(Δω)² bias)
-    out[:, 18] = wdot
-    out[:, 19] = c * wdot
-    out[:, 20] = s * wdot
-    out[:, 21] = out[:, 19] * vt
-    out[:, 22] = out[:, 20] * vt
+    out[18] = wdot
+    out[19] = c * wdot
+    out[20] = s * wdot
+    out[21] = out[19] * vt
+    out[22] = out[20] * vt
+    out[23] = w * wxy2
     return out
 
 
@@ -116,8 +119,8 @@ def _means(sums: np.ndarray):
 
 
 def revolutions(t_s: np.ndarray, omega_rad_s: np.ndarray, ax_g: np.ndarray, ay_g: np.ndarray,
-                ok: np.ndarray, carry: RevCarry | None = None,
-                gap_s: float = 0.05) -> tuple[np.ndarray, RevCarry]:
+                ok: np.ndarray, carry: RevCarry | None = None, gap_s: float = 0.05,
+                wxy2_dps2: np.ndarray | None = None) -> tuple[np.ndarray, RevCarry]:
     """Cut samples into complete crank revolutions and take their means.
 
     Parameters
@@ -131,6 +134,8 @@ def revolutions(t_s: np.ndarray, omega_rad_s: np.ndarray, ax_g: np.ndarray, ay_g
         From the previous call; None starts afresh.
     gap_s : float
         A step in time longer than this breaks the revolution in progress.
+    wxy2_dps2 : ndarray, shape (n,), optional
+        ``wx² + wy²`` (deg²/s²), for the ``turn_dps`` column.
 
     Returns
     -------
@@ -184,10 +189,19 @@ def revolutions(t_s: np.ndarray, omega_rad_s: np.ndarray, ax_g: np.ndarray, ay_g
     gbase = np.concatenate(([0], np.cumsum(n_bins)[:-1]))
     gid = gbase[seg] + k
 
-    mom = _moments(w, wdot, om2_mid, ax_mid, ay_mid, ph)
+    wxy2 = np.zeros(n) if wxy2_dps2 is None else np.asarray(wxy2_dps2, dtype=float)
+    # only samples inside a revolution carry weight; the others add nothing
+    live = np.flatnonzero(cont)
+    mom = _moments(w[live], wdot[live], om2_mid[live], ax_mid[live], ay_mid[live], ph[live],
+                   wxy2[live])
     run = np.flatnonzero(np.diff(gid, prepend=-1))
     uniq = gid[run]
-    sums = np.add.reduceat(mom, run, axis=0)
+    sums = np.zeros((run.size, _N_SUMS))
+    if live.size:
+        # the bin of each live sample; sum the live samples of each bin
+        pos = np.searchsorted(run, live, side="right") - 1
+        brk = np.flatnonzero(np.diff(pos, prepend=-1))
+        sums[pos[brk]] = np.add.reduceat(mom, brk, axis=1).T
     counts = np.diff(np.append(run, n))
     t_first = t[run]
     t_last = t[np.append(run[1:] - 1, n - 1)]
@@ -218,6 +232,7 @@ def revolutions(t_s: np.ndarray, omega_rad_s: np.ndarray, ax_g: np.ndarray, ay_g
         rows["zr"] = z.real
         rows["zi"] = z.imag
         rows["m2"] = s[:, 13] / s[:, 0]
+        rows["turn_dps"] = np.sqrt(s[:, 23] / s[:, 0])
         rows["weight_rad"] = s[:, 0]
         rows["n_samples"] = counts[idx]
         rows["t_start_s"] = t_first[idx]

@@ -35,6 +35,10 @@ class RobustParams:
 
     omega_min_rad_s : slowest crank rate kept in a revolution [3 rad/s ≈ 29 rpm]
     gap_s : a longer step in device time breaks the revolution [0.05 s]
+    turn_max_dps : revolutions with a larger rms rate about IMU x, y are left out:
+        the bike is turning (its yaw leaks into the gyro z) or rocking [5 °/s]
+    omega_dot_max : revolutions with a larger mean |ω̇| are left out: hard
+        accelerations come with a fast-changing bike acceleration [4 rad/s²]
     bias_prior_g : 1σ of the accelerometer bias assumed before any data [0.05 G]
     forget_revs : time constant of exponential forgetting, revolutions [None: off]
     jump_min_deg : smallest change of α the detector is tuned to [1°]
@@ -47,6 +51,8 @@ class RobustParams:
 
     omega_min_rad_s: float = 3.0
     gap_s: float = 0.05
+    turn_max_dps: float = 5.0
+    omega_dot_max: float = 4.0
     bias_prior_g: float = 0.05
     forget_revs: float | None = None
     jump_min_deg: float = 1.0

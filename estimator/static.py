@@ -28,18 +28,17 @@ from typing import Any
 
 import numpy as np
 
-from pedalcal.protocol.errors import PedalcalError
 from pedalcal.protocol.messages import G_MPS2
+
+from .errors import NoUsableData
 
 # quantisation steps of the wire (spec/protocol.md): 1 gf and 1 mG
 FORCE_STEP_KGF = 1e-3
 ACCEL_STEP_G = 1e-3
 
 
-class StaticDataError(PedalcalError):
+class StaticDataError(NoUsableData):
     """The data hold no usable hung-mass span (the procedure failed: exit 1)."""
-
-    exit_code = 1
 
 
 @dataclass(frozen=True)
@@ -540,8 +539,10 @@ def find_still_span(
 def find_bias_turn(
     table: np.ndarray, mass_kg: float, before: int | None = None,
     limits: StaticLimits = DEFAULT_LIMITS, meas: StillMeasures | None = None,
+    max_pause_s: float = 3.0,
 ) -> tuple[int, int] | None:
-    """The last unloaded turn of at least one revolution before index ``before``.
+    """The last unloaded turn of at least one revolution before index ``before``
+    (pauses shorter than ``max_pause_s`` allowed).
 
     Returns
     -------
@@ -550,12 +551,19 @@ def find_bias_turn(
     """
     meas = meas or still_measures(table, limits.window_s)
     end = len(table) if before is None else before
-    moving = (np.abs(meas.wz_dps) > limits.turn_gyro_dps) & (
-        meas.force_kgf < limits.load_fraction * 0.5 * mass_kg
-    )
+    unloaded = meas.force_kgf < limits.load_fraction * 0.5 * mass_kg
+    moving = (np.abs(meas.wz_dps) > limits.turn_gyro_dps) & unloaded
     moving[end:] = False
     t = table["t_s"]
-    for start, stop in reversed(_runs(moving)):
+    # a hand turn may pause: join moves less than max_pause_s apart with the pedal unloaded
+    turns: list[list[int]] = []
+    for start, stop in _runs(moving):
+        if turns and t[start] - t[turns[-1][1] - 1] < max_pause_s and np.all(
+                unloaded[turns[-1][1]:start]):
+            turns[-1][1] = stop
+        else:
+            turns.append([start, stop])
+    for start, stop in reversed(turns):
         if stop - start < 10:
             continue
         turned = abs(float(np.trapezoid(table["wz_dps"][start:stop], t[start:stop])))
@@ -599,7 +607,8 @@ def _checks(
     )
     checks["held"] = Check(
         "held", held_s >= still_s, held_s, still_s,
-        f"the loaded crank was still for only {held_s:.1f} s, {still_s:g} s needed",
+        f"the loaded crank was still for only {held_s:.1f} s, {still_s:g} s needed" if held_s > 0
+        else f"the crank never held still with the mass on ({still_s:g} s needed)",
     )
     flags = table["flags"][sl]
     n_sat = int(np.count_nonzero(flags))

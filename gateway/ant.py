@@ -132,39 +132,50 @@ def device_link_bytes_from_ant_capture(data: bytes) -> bytes:
     InputError
         The file holds no ANT messages at all.
     """
-    msgs, stats = ant.decode_messages(data)
-    if data and not msgs:
+    out, _ = ant.tunnel_bytes(data)
+    if data and not out and not ant.decode_messages(data[:4096])[0]:
         raise InputError("no ANT serial messages in this capture (is it an ANT capture?)")
-    tunnel = ant.BurstTunnel()
-    out = bytearray()
-    for msg in msgs:
-        if isinstance(msg, ant.BurstData):
-            out += tunnel.feed(msg)
-        elif isinstance(msg, ant.ChannelEvent) and msg.is_rf_event and msg.code in (
-                ant.EventCode.TRANSFER_RX_FAILED, ant.EventCode.TRANSFER_SEQUENCE_NUMBER_ERROR):
-            out += tunnel.fail()
-    return bytes(out)
+    return out
 
 
 class _Capture:
-    """The stick's bytes as read, to a ``.bin`` (the key is written, never read: not in it)."""
+    """The stick's bytes as read, to a ``.bin``.
+
+    The key is written to the stick, not read from it, so it is not in there;
+    but a stick that answers a damaged message with a serial error echoes the
+    bytes it got. Any run of the key's 8 bytes is therefore blanked (to 0x00)
+    before writing, across read boundaries too (the last 7 bytes wait for the
+    next read).
+    """
 
     def __init__(self, path: Path) -> None:
         self.path = path
+        self.secret = b""
         self._f = None
+        self._held = b""
 
-    def open(self) -> None:
+    def open(self, secret: bytes) -> None:
+        self.secret = bytes(secret)
         try:
             self._f = open(self.path, "wb")
         except OSError as exc:
             raise UsageError(f"cannot write {self.path}: {exc.strerror}") from None
 
     def write(self, data: bytes) -> None:
-        if self._f is not None:
-            self._f.write(data)
+        if self._f is None:
+            return
+        buf = self._held + data
+        if self.secret:
+            buf = buf.replace(self.secret, bytes(len(self.secret)))
+        keep = max(0, len(self.secret) - 1)
+        cut = max(0, len(buf) - keep)
+        self._f.write(buf[:cut])
+        self._held = buf[cut:]
 
     def close(self) -> None:
         if self._f is not None:
+            self._f.write(self._held)
+            self._held = b""
             self._f.close()
             self._f = None
 
@@ -235,7 +246,8 @@ class AntGateway:
         self.info: Info | None = None
         self.calibration: Calibration | None = None
         self.capabilities: ant.Capabilities | None = None
-        self.paired_device: int | None = None
+        self.paired_device: int | None = None  # None while searching
+        self.sensor_number: int | None = None  # the last sensor paired with
         self.extended_data = False
         self.link_lost = False
 
@@ -268,7 +280,7 @@ class AntGateway:
         self.link.open()
         try:
             if self._capture:
-                self._capture.open()
+                self._capture.open(self._key)
             self.dispatcher.start(self)
             self._running = True
             self._stop.clear()
@@ -630,7 +642,7 @@ class AntGateway:
             self._write(packet.encode())
 
     def _paired(self, number: int, transmission_type: int | None) -> None:
-        self.paired_device = number
+        self.paired_device = self.sensor_number = number
         self.event("ant_paired", f"paired with ANT+ power sensor {number}",
                    device_number=number, transmission_type=transmission_type)
 

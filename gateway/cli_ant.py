@@ -214,7 +214,7 @@ def monitor_ant(port: str, baud: int, duration_s: float | None, json_out: bool,
             "sigma_deg": getattr(est, "sigma_deg", None),
             "mean_power_w": unit_mean_power_w(gw.readings),
             "ant": {
-                "device_number": gw.paired_device,
+                "device_number": gw.sensor_number,
                 "readings": len(gw.readings),
                 "rx_fail": gw.counts["rx_fail"],
                 "reopened": gw.counts["reopened"],

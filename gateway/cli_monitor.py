@@ -172,7 +172,7 @@ def run_monitor(port: str, baud: int = 115200, duration_s: float | None = None,
     try:
         gw.start()  # a port that cannot be opened: LinkError, and no file was created
         t0 = time.monotonic()
-        _wait_live(con, console_sink, stop, t0, duration_s)
+        _wait_live(con, console_sink, stop, t0, duration_s, gw)
     finally:
         gw.stop()
         restore()
@@ -183,6 +183,9 @@ def run_monitor(port: str, baud: int = 115200, duration_s: float | None = None,
     else:
         summary["link"] = gw.stats.as_dict()
         con.print(console_sink.summary_table(summary))
+    if gw.error is not None:
+        print(f"pedalcal: the gateway failed: {gw.error}", file=sys.stderr)
+        return 3
     if not _unit_spoke(summary["frames"]):
         print(f"pedalcal: no valid frame from a unit on {port} in {elapsed:.1f} s "
               f"(is it the meter, at {baud} baud?)", file=sys.stderr)
@@ -229,7 +232,7 @@ def _float(value: Any) -> float | None:
 
 
 def _wait_live(con: Any, console_sink: Any, stop: threading.Event, t0: float,
-               duration_s: float | None) -> None:
+               duration_s: float | None, gw: Any) -> None:
     from contextlib import nullcontext
 
     from rich.live import Live
@@ -241,7 +244,7 @@ def _wait_live(con: Any, console_sink: Any, stop: threading.Event, t0: float,
             left = None if duration_s is None else duration_s - (time.monotonic() - t0)
             if left is not None and left <= 0:
                 break
-            if stop.wait(0.25 if left is None else min(0.25, left)):
+            if stop.wait(0.25 if left is None else min(0.25, left)) or gw.error is not None:
                 break
             if con.is_terminal:
                 live.update(console_sink.render(), refresh=True)
@@ -305,11 +308,23 @@ def demo(
         raise typer.Exit(code)
 
 
+#: the demo ride: warm up, ride, sprint, freewheel, ride on (no data files needed)
+DEMO_SEGMENTS = [
+    ("ramp", 4.0, 70.0, 90.0, 120.0, 220.0),
+    ("steady", 6.0, 90.0, 230.0),
+    ("sprint", 4.0, 105.0, 550.0),
+    ("coast", 2.0),
+    ("steady", 120.0, 88.0, 200.0),
+]
+
+
 def run_demo(duration_s: float = DEMO_SECONDS, seed: int = 0, json_out: bool = False) -> int:
-    """The fake meter (a real road ride) on a new pty, and the monitor on it."""
+    """The fake meter on a new pseudo-terminal, and the monitor on it."""
+    from pedalcal.replay.profiles import synthetic_profile
     from pedalcal.replay.pty import serve_demo
 
-    with serve_demo(seed=seed) as server:
+    profile = synthetic_profile(DEMO_SEGMENTS, seed=seed)
+    with serve_demo(seed=seed, profile=profile) as server:
         if not json_out:
             print(f"pedalcal demo: the fake meter is on {server.path} "
                   "(`pedalcal simulate ride --pty` serves one for you too)", file=sys.stderr)

@@ -145,7 +145,7 @@ def _convert(src_path: Path, out: Path, src: str, dst: str) -> None:
         meta.update({k: v for k, v in source.items() if k not in ("version", "started_utc")})
         meta["source_version"] = source.get("version", "unknown")
         meta["timing"] = "recorded"
-        write_mcap(raw.data, np.cumsum(raw.lengths), raw.log_time_ns * 1e-9, out, meta)
+        write_mcap(raw.data, np.cumsum(raw.lengths), raw.log_time_ns, out, meta)
         return
     from pedalcal.replay.player import encode_table, nominal_playback
 
@@ -162,4 +162,4 @@ def _convert(src_path: Path, out: Path, src: str, dst: str) -> None:
         ends, t = ends[keep], t[keep]
     t0 = src_path.stat().st_mtime - pb.duration_s  # when the capture started, about
     meta["timing"] = "nominal"
-    write_mcap(data, ends, t0 + t, out, meta)
+    write_mcap(data, ends, np.round((t0 + t) * 1e9).astype(np.int64), out, meta)

@@ -33,6 +33,9 @@ FlashOpt = Annotated[Path | None, typer.Option(
     "--flash", help="Fake flash JSON file: the unit's stored calibration survives restarts.")]
 CrankOpt = Annotated[float, typer.Option("--crank-length", help="Crank length R, mm.")]
 OffsetOpt = Annotated[float, typer.Option("--imu-offset", help="IMU offset r, mm.")]
+StoredOpt = Annotated[float | None, typer.Option(
+    "--stored-alpha", help="The α the unit has in flash, if not the true one (a unit "
+    "calibrated wrong, or moved since), degrees.")]
 
 
 def register(app: typer.Typer) -> None:
@@ -55,7 +58,7 @@ def ride(
     start: Annotated[float, typer.Option(
         "--start", help="Start this many seconds into the profile.")] = 0.0,
     no_lean: Annotated[bool, typer.Option("--no-lean", help="No bends, no rocking.")] = False,
-    sensor_errors: ErrorsOpt = False, flash: FlashOpt = None,
+    sensor_errors: ErrorsOpt = False, flash: FlashOpt = None, stored_alpha: StoredOpt = None,
     crank_length: CrankOpt = 175.0, imu_offset: OffsetOpt = 10.0,
 ) -> None:
     """A rider on a real or given ride profile."""
@@ -69,7 +72,8 @@ def ride(
     unit = _unit(alpha, beta, seed, sensor_errors, crank_length, imu_offset)
     source = RideSource(prof, seed=seed, lean=not no_lean)
     _run(unit, source, prof, pty, out, ant, speed,
-         duration if duration is not None else (None if pty else prof.duration_s), seed, flash)
+         duration if duration is not None else (None if pty else prof.duration_s), seed, flash,
+         stored_alpha)
 
 
 def static(
@@ -83,7 +87,7 @@ def static(
     settle_offset: Annotated[float, typer.Option(
         "--settle-offset", help="Where the crank comes to rest from the exact bottom, "
         "degrees.")] = 0.0,
-    sensor_errors: ErrorsOpt = False, flash: FlashOpt = None,
+    sensor_errors: ErrorsOpt = False, flash: FlashOpt = None, stored_alpha: StoredOpt = None,
     crank_length: CrankOpt = 175.0, imu_offset: OffsetOpt = 10.0,
 ) -> None:
     """The hung-mass procedure: crank at the bottom, a known mass on the spindle."""
@@ -97,7 +101,7 @@ def static(
     unit = _unit(alpha, beta, seed, sensor_errors, crank_length, imu_offset)
     length = duration if duration is not None else (None if pty else source.scheduled_s)
     still = synthetic_profile([("stop", max(60.0, length or 3600.0))], jitter=False)
-    _run(unit, source, still, pty, out, ant, speed, length, seed, flash)
+    _run(unit, source, still, pty, out, ant, speed, length, seed, flash, stored_alpha)
 
 
 # --- helpers -------------------------------------------------------------------------
@@ -137,10 +141,18 @@ def _unit(alpha, beta, seed, sensor_errors, crank_length, imu_offset):
     return UnitParams(**fields)
 
 
-def _run(unit, source, track, pty, out, ant, speed, duration_s, seed, flash) -> None:
-    from pedalcal.replay.meter import FakeMeter
+def _run(unit, source, track, pty, out, ant, speed, duration_s, seed, flash,
+         stored_alpha=None) -> None:
+    from dataclasses import replace
 
-    meter = FakeMeter(unit, source, flash_path=flash, seed=seed)
+    from pedalcal.replay.meter import FakeMeter, factory_calibration
+
+    cal = factory_calibration(unit)
+    if stored_alpha is not None:
+        if not -180.0 < stored_alpha <= 180.0:
+            raise UsageError(f"--stored-alpha {stored_alpha}: expected (-180, 180] degrees")
+        cal = replace(cal, alpha_100udeg=round(stored_alpha * 1e4))
+    meter = FakeMeter(unit, source, flash_path=flash, seed=seed, calibration=cal)
     if ant:
         _run_ant(meter, track, pty, speed, duration_s, seed)
     elif pty:

@@ -16,6 +16,7 @@ listener so their files are complete.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import threading
 import time
 from collections import Counter
@@ -42,6 +43,8 @@ from .commands import CommandClient
 from .dispatch import Dispatcher, Event, Listener
 from .errors import GatewayError, LinkError
 from .link import DEFAULT_BAUD, LinkLost, SerialLink
+
+log = logging.getLogger(__name__)
 
 T_US_MODULO = 1 << 32
 SEQ_MODULO = 1 << 16
@@ -114,6 +117,7 @@ class Gateway:
         self.connected = threading.Event()
         self.hello_done = threading.Event()
         self.t_start_s: float | None = None
+        self.error: BaseException | None = None  # set if the reader thread died
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._cond = threading.Condition()
@@ -125,6 +129,7 @@ class Gateway:
         self._started = False
         self._joining = True  # the first bytes after opening may be the tail of a frame
         self._join_buf = bytearray()
+        self._streaming = False  # a sample seen since the last connect
         self._hello_kinds: dict[type, _Hello] = {}
 
     # -- life cycle --------------------------------------------------------------
@@ -196,18 +201,24 @@ class Gateway:
     # -- the reader thread ------------------------------------------------------
 
     def _run(self) -> None:
-        while not self._stop.is_set():
-            if not self.link.is_open and not self._reopen():
-                continue
-            try:
-                data = self.link.read()
-            except LinkLost as exc:
-                self._lost(exc)
-                continue
-            if data:
-                self._feed(data, time.time())
-            if self._hello:
-                self._poll_hello(time.monotonic())
+        try:
+            while not self._stop.is_set():
+                if not self.link.is_open and not self._reopen():
+                    continue
+                try:
+                    data = self.link.read()
+                except LinkLost as exc:
+                    self._lost(exc)
+                    continue
+                if data:
+                    self._feed(data, time.time())
+                if self._hello:
+                    self._poll_hello(time.monotonic())
+        except Exception as exc:  # noqa: BLE001 - a bug here must not pass silently
+            log.exception("reader thread failed")
+            self.error = exc
+            self._event("reader_error", f"the reader stopped: {type(exc).__name__}: {exc}",
+                        "error")
 
     def _feed(self, data: bytes, t_host_s: float) -> None:
         self.dispatcher.raw(data, t_host_s)
@@ -257,6 +268,9 @@ class Gateway:
                 msg = dataclasses.replace(msg, t_device_us=msg.t_device_us + self._t_base_us)
             self._last_sample = (msg.seq, msg.t_us, msg.t_device_us, t_host_s)
             self.clock.update(msg.t_device_us, t_host_s)
+            if not self._streaming:
+                self._streaming = True
+                self._event("streaming", f"samples arriving from {self.url}")
         elif isinstance(msg, Info):
             self.info = msg
             self._hello_answered(GetInfo)
@@ -292,6 +306,7 @@ class Gateway:
         # a partial frame from before the gap is garbage now; the unit may have rebooted
         self.decoder.reset()
         self._joining, self._join_buf = True, bytearray()
+        self._streaming = False
         self._resuming = self._last_sample is not None
         self._event("reconnected", f"reconnected to {self.url} after {down_s:.1f} s",
                     down_s=round(down_s, 3))

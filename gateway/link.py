@@ -41,6 +41,7 @@ class SerialLink:
         self.baud = baud
         self.read_timeout_s = read_timeout_s
         self._port = None
+        self._inexact = False  # in_waiting is only 0/1 (socket://)
         self._lock = threading.Lock()  # open/close/write; reads run unlocked in one thread
 
     @property
@@ -67,6 +68,7 @@ class SerialLink:
                     write_timeout=1.0, do_not_open=True,
                 )
                 port.open()
+                self._inexact = type(port).__module__.endswith("protocol_socket")
             except (serial.SerialException, OSError, ValueError) as exc:
                 raise LinkError(f"cannot open {self.url}: {_reason(exc)}") from None
             self._port = port
@@ -99,10 +101,13 @@ class SerialLink:
         try:
             waiting = port.in_waiting
             data = port.read(waiting or 1)
-            if data and not waiting:
-                more = port.in_waiting
-                if more:
-                    data += port.read(more)
+            # after a wait for the first byte, fetch the rest of the burst; socket:// only
+            # ever reports 1 waiting, so read it until it reports none
+            while data and (not waiting or self._inexact) and len(data) < 65536:
+                waiting = more = port.in_waiting
+                if not more:
+                    break
+                data += port.read(more)
             return data
         except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
             # TypeError/AttributeError: pyserial's fd became None under a concurrent close

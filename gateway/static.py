@@ -72,6 +72,12 @@ class Operator:
         """The wait is over."""
 
 
+def _escape(text: str) -> str:
+    from rich.markup import escape
+
+    return escape(text)
+
+
 class ConsoleOperator(Operator):
     """Prompts and progress on a rich console (stderr when stdout carries JSON).
 
@@ -92,20 +98,20 @@ class ConsoleOperator(Operator):
     def say(self, text: str, level: str = "info") -> None:
         self.end_progress()
         style = {"warning": "yellow", "error": "bold red"}.get(level, "")
-        self.console.print(text, style=style or None)
+        self.console.print(_escape(text), style=style or None)
 
     def ask(self, step: str, text: str) -> None:
         self.end_progress()
         if self.yes:
-            self.console.print(f"[bold]→[/bold] {text}")
+            self.console.print(f"[bold]→[/bold] {_escape(text)}")
             return
-        self.console.input(f"[bold]→[/bold] {text} [dim](Enter when done)[/dim] ")
+        self.console.input(f"[bold]→[/bold] {_escape(text)} [dim](Enter when done)[/dim] ")
 
     def confirm(self, text: str) -> bool:
         self.end_progress()
         if self.yes:
             return True
-        answer = self.console.input(f"{text} [y/N] ")
+        answer = self.console.input(f"{_escape(text)} \\[y/N] ")
         return answer.strip().lower() in ("y", "yes")
 
     def progress(self, step: str, done: float, total: float, text: str) -> None:
@@ -425,12 +431,13 @@ def _run(gateway, buffer, mass_kg, still_s, bias_turn, operator, timeout_s, writ
         gyro_bias = float(np.median(tab["wz_dps"])) if len(tab) else 0.0
         operator.ask("bias_turn", "Turn the crank slowly by hand through one full revolution "
                                   "(5 to 10 s), then let it hang still.")
-        turn_abs = _wait_bias_turn(buffer, len(buffer), mass_kg, operator, timeout_s, limits,
+        # look from the zero on: the turn may have begun, or be over, when Enter is pressed
+        turn_abs = _wait_bias_turn(buffer, i_zeroed, mass_kg, operator, timeout_s, limits,
                                    rate_hz, gyro_bias)
         operator.say("Bias turn recorded.")
 
-    operator.ask("hang", f"Hang the {mass_kg:g} kg mass on the pedal spindle and let go.")
     i_hang = len(buffer)
+    operator.ask("hang", f"Hang the {mass_kg:g} kg mass on the pedal spindle and let go.")
     lo, hi, held = _wait_still(buffer, i_hang, mass_kg, still_s, operator, timeout_s, limits,
                                rate_hz)
     base = i_zeroed

@@ -709,3 +709,87 @@ class BurstTunnel:
     def _loss(self) -> bytes:
         self.losses += 1
         return b"\x00"
+
+
+# --- bulk: a whole capture at once -----------------------------------------------------
+
+
+def _ext_fits(ext: bytes) -> bool:
+    """Whether the extended data after a page is as long as its flags say."""
+    if not ext:
+        return False
+    flags, need = ext[0], 1
+    if flags & FLAG_DEVICE_ID:
+        need += 4
+    if flags & FLAG_RSSI:
+        if len(ext) <= need:
+            return False
+        need += 4 if ext[need] == RSSI_AGC else 3
+    if flags & FLAG_TIMESTAMP:
+        need += 2
+    return len(ext) >= need
+
+
+def tunnel_bytes(data: bytes) -> tuple[bytes, int]:
+    """The burst tunnel's device-link bytes of a whole capture, fast.
+
+    The same result as an :class:`AntStreamDecoder` fed with ``data`` and a
+    :class:`BurstTunnel` fed with its burst packets and failed-transfer
+    events, found with numpy: every 0xA4 is a candidate, its checksum comes
+    from a prefix XOR, and one pass over the candidates picks the messages
+    the streaming decoder would.
+
+    Returns
+    -------
+    data : bytes
+        Tunnelled bytes, a 0x00 after each gap.
+    losses : int
+        Gaps found.
+    """
+    import numpy as np
+
+    arr = np.frombuffer(bytes(data), dtype=np.uint8)
+    n = arr.size
+    cand = np.flatnonzero(arr[:-1] == SYNC) if n > 1 else np.zeros(0, dtype=np.int64)
+    length = arr[cand + 1].astype(np.int64)
+    end = cand + length + 4
+    complete = end <= n
+    prefix = np.zeros(n + 1, dtype=np.uint8)
+    np.bitwise_xor.accumulate(arr, out=prefix[1:])
+    last = np.minimum(end - 1, n - 1)
+    ok = (length <= MAX_LEN) & complete & ((prefix[last] ^ prefix[cand]) == arr[last])
+    view = bytes(data)
+    out: list[bytes] = []
+    losses = 0
+    expect: int | None = None
+    pos = 0
+    zero = b"\x00"
+    for c, L, good, whole in zip(cand.tolist(), length.tolist(), ok.tolist(),
+                                 complete.tolist(), strict=True):
+        if c < pos:
+            continue
+        if L <= MAX_LEN and not whole:
+            break  # the stream decoder would wait here for bytes that never come
+        if not good:
+            pos = c + 1
+            continue
+        pos = c + L + 4
+        msg_id = view[c + 2]
+        if msg_id == MessageId.BURST_DATA:
+            if L < 1 + PAGE_SIZE or (L > 1 + PAGE_SIZE and not _ext_fits(
+                    view[c + 4 + PAGE_SIZE:c + 3 + L])):
+                continue  # counted as short/extended by the stream decoder: no packet
+            first = view[c + 3]
+            seq, is_last = (first >> 5) & 0x03, bool(first & BURST_LAST)
+            if (seq == 0 and expect is not None) or (seq != 0 and seq != expect):
+                losses += 1
+                out.append(zero)
+            expect = None if is_last else seq % 3 + 1
+            out.append(view[c + 4:c + 4 + PAGE_SIZE])
+        elif msg_id == MessageId.CHANNEL_EVENT and L >= 3 and view[c + 4] == RF_EVENT and \
+                view[c + 5] in (EventCode.TRANSFER_RX_FAILED,
+                                EventCode.TRANSFER_SEQUENCE_NUMBER_ERROR):
+            expect = None
+            losses += 1
+            out.append(zero)
+    return b"".join(out), losses

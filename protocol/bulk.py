@@ -43,37 +43,36 @@ def _crc_table() -> np.ndarray:
 _CRC_TABLE = _crc_table()
 
 
-def _crc32_rows(rows: np.ndarray) -> np.ndarray:
-    """zlib.crc32 of every row of a 2-D uint8 array."""
-    cols = np.ascontiguousarray(rows.T)  # one contiguous column per byte position
-    crc = np.full(rows.shape[0], 0xFFFFFFFF, dtype=np.uint32)
+def _crc32_columns(cols: np.ndarray) -> np.ndarray:
+    """zlib.crc32 of every column of a 2-D uint8 array of shape (length, n)."""
+    crc = np.full(cols.shape[1], 0xFFFFFFFF, dtype=np.uint32)
     for col in cols:
         crc = _CRC_TABLE[(crc ^ col) & 0xFF] ^ (crc >> 8)
     return crc ^ np.uint32(0xFFFFFFFF)
 
 
-def _cobs_decode_rows(enc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """COBS-decode fixed-length rows (each under 254 bytes). Returns (decoded, ok)."""
-    n, width = enc.shape
-    flat = enc.reshape(-1)
-    base = np.arange(n, dtype=np.int64) * width
-    is_code = np.zeros(n * width, dtype=bool)
-    pos = enc[:, 0].astype(np.int64)
-    ok = pos > 0
-    # walk the chain of code bytes of all rows at once; every code byte after the
-    # first stands for a zero of the data. Rows stop when they reach the end.
-    while True:
-        active = ok & (pos < width)
-        if not active.any():
-            break
-        at = base + np.minimum(pos, width - 1)
-        code = flat[at].astype(np.int64)
-        is_code[at[active]] = True
-        ok &= ~(active & (code == 0))
-        pos = np.where(active, pos + code, pos)
-    ok &= pos == width  # the last code must end exactly at the end of the block
-    dec = np.where(is_code.reshape(n, width)[:, 1:], 0, enc[:, 1:]).astype(np.uint8)
-    return dec, ok
+def _crc32_rows(rows: np.ndarray) -> np.ndarray:
+    """zlib.crc32 of every row of a 2-D uint8 array."""
+    return _crc32_columns(np.ascontiguousarray(rows.T))
+
+
+def _cobs_decode_columns(enc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """COBS-decode n blocks of equal width (under 254), stored as columns.
+
+    ``enc`` has shape (width, n) and holds no 0x00 (blocks were split on it).
+    Returns the decoded blocks, shape (width - 1, n), and which were valid.
+    Column by column, ``next_code`` is where each block's next code byte is due;
+    a code byte after the first stands for a zero of the data.
+    """
+    width, n = enc.shape
+    dec = np.empty((width - 1, n), dtype=np.uint8)
+    next_code = enc[0].astype(np.int16)
+    for j in range(1, width):
+        col = enc[j]
+        hit = next_code == j
+        dec[j - 1] = np.where(hit, 0, col)
+        next_code = np.where(hit, next_code + col, next_code)
+    return dec, next_code == width  # the last code must end exactly at the end
 
 
 @dataclass
@@ -146,15 +145,22 @@ def decode_capture(data: bytes) -> Capture:
     lengths = zeros - starts
     # candidate samples: 40 encoded bytes whose 3rd decoded byte... checked below
     cand = np.flatnonzero(lengths == _SAMPLE_ENCODED)
-    idx = starts[cand, None] + np.arange(_SAMPLE_ENCODED)
-    enc = buf[idx] if cand.size else np.zeros((0, _SAMPLE_ENCODED), np.uint8)
-    dec, ok = _cobs_decode_rows(enc)
-    body = dec[:, :_BODY]
-    crc = dec[:, _BODY:_BODY + 4].copy().view("<u4").reshape(-1)
-    ok &= _crc32_rows(body) == crc
-    is_sample = ok & (body[:, 0] == 1) & (body[:, 1] == Sample.TYPE)
+    # one column per byte position, one row per candidate: every step below is a
+    # pass over contiguous memory
+    if cand.size:
+        windows = np.lib.stride_tricks.sliding_window_view(buf, _SAMPLE_ENCODED)
+        enc = np.ascontiguousarray(windows[starts[cand]].T)
+    else:
+        enc = np.zeros((_SAMPLE_ENCODED, 0), dtype=np.uint8)
+    dec, ok = _cobs_decode_columns(enc)
+    crc = np.zeros(cand.size, dtype=np.uint32)
+    for k in range(4):
+        crc |= dec[_BODY + k].astype(np.uint32) << np.uint32(8 * k)
+    ok &= _crc32_columns(dec[:_BODY]) == crc
+    is_sample = ok & (dec[0] == 1) & (dec[1] == Sample.TYPE)
     sample_frames = cand[is_sample]
-    samples = np.ascontiguousarray(body[is_sample, 2:]).view(SAMPLE_DTYPE).reshape(-1)
+    payload = np.ascontiguousarray(dec[2:_BODY, is_sample].T)
+    samples = payload.view(SAMPLE_DTYPE).reshape(-1)
 
     # everything that is not a good sample goes through the strict decoder
     handled = np.zeros(len(starts), dtype=bool)

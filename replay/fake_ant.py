@@ -413,6 +413,7 @@ class FakeAntStick:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._lock = threading.Lock()
+        self._link_lock = threading.Lock()
         self.path: str | None = None
         # what the host set up (visible to tests)
         self.key_ok: bool | None = None
@@ -432,6 +433,8 @@ class FakeAntStick:
 
     def start(self) -> str:
         """Open the pty and start the thread; returns the path to open with pyserial."""
+        if hasattr(self.link, "boot") and not getattr(self.link, "booted", True):
+            self.link.boot()  # powered on before the stick: what it said then is not heard
         self._master, self._slave = os.openpty()
         tty.setraw(self._master)
         tty.setraw(self._slave)
@@ -459,6 +462,15 @@ class FakeAntStick:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+    def call(self, fn):
+        """Run ``fn(link)`` between the stick thread's uses of the link (thread-safe)."""
+        with self._link_lock:
+            return fn(self.link)
+
+    def set_phase(self, phase: str) -> None:
+        """The hung-mass operator's next step, on a ``FakeMeter`` link."""
+        self.call(lambda link: link.set_phase(phase))
 
     def inject(self, data: bytes) -> None:
         """Put bytes on the wire as they are (garbage, half messages)."""
@@ -510,7 +522,8 @@ class FakeAntStick:
                 self.sensor.advance(step)
                 ride_s += step
             if ride_s >= next_tunnel:
-                out = self.link.advance(TUNNEL_TICK_S)
+                with self._link_lock:
+                    out = self.link.advance(TUNNEL_TICK_S)
                 next_tunnel += TUNNEL_TICK_S
                 if out and self.raw_mode and self.state == "tracking":
                     self._tunnel(out)
@@ -660,7 +673,8 @@ class FakeAntStick:
                     self._host_burst.clear()
                     return
                 self._event(ant.RF_EVENT, ant.EventCode.TRANSFER_TX_COMPLETED)
-                self.link.receive(bytes(self._host_burst))
+                with self._link_lock:
+                    self.link.receive(bytes(self._host_burst))
                 self._host_burst.clear()
 
     def _tx_fails(self) -> bool:

@@ -36,6 +36,7 @@ from pedalcal.protocol import (
     Log,
     LogLevel,
     ProtocolError,
+    Sample,
     SetCalibration,
     SetStream,
     Status,
@@ -69,6 +70,7 @@ _FLASH_FIELDS = ("alpha_100udeg", "beta_100udeg", "crank_length_100um", "imu_off
                  "zero_fb1_gf", "zero_fb2_gf", "valid")
 _MAX_CHUNK = 6000  # samples computed at once
 _SAMPLE_FRAME = 41  # bytes of one SAMPLE frame on the wire, 0x00 included
+_AHEAD = 32  # samples computed ahead when running live
 
 
 def factory_calibration(unit: UnitParams, alpha_set: bool = True) -> Calibration:
@@ -153,6 +155,9 @@ class FakeMeter:
         self.dropped = 0
         self._sensor = Sensor(self.unit, seed)
         self._k = 0  # samples taken since power-on
+        self._cache_lo = self._cache_hi = 0  # samples computed ahead: [lo, hi)
+        self._cache_raw: np.ndarray | None = None
+        self._cache_readings: dict = {}
         self._seq = 0  # samples sent
         self._next_status_s = 1
         self._rx = bytearray()
@@ -199,11 +204,17 @@ class FakeMeter:
         """Seconds since power-on by the unit's own clock."""
         return self.t_true_s * (1.0 + self.unit.clock_ppm * 1e-6)
 
+    @property
+    def next_sample_s(self) -> float:
+        """True time of the next sample (to sleep until then when serving)."""
+        return self._k / self.unit.rate_hz / (1.0 + self.unit.clock_ppm * 1e-6)
+
     def set_phase(self, phase: str) -> None:
         """The operator of a hung-mass scenario does ``phase`` from now on."""
         if not isinstance(self.source, StaticScenario):
             raise UsageError("set_phase needs a StaticScenario source")
         self.source.set_phase(phase, self.t_true_s)
+        self._drop_ahead()
 
     def pending_output(self) -> bytes:
         """Replies and ACKs queued by :meth:`receive`, now."""
@@ -261,21 +272,57 @@ class FakeMeter:
         temp = round((u.temp_degc + 1.5 * (1 - math.exp(-hours * 4))) * 100)
         return Status(battery, temp, int(uptime_s), self.dropped & 0xFFFF, int(state))
 
+    def _physics(self, lo: int, hi: int) -> tuple[np.ndarray, dict]:
+        """Raw SAMPLE rows (no zero subtracted, no seq) and readings of samples lo..hi-1.
+
+        Computed a little ahead (numpy's per-call cost dominates one sample at a
+        time) and kept until used; the values do not depend on the block sizes.
+        """
+        c_lo = self._cache_lo
+        if lo < c_lo or lo > self._cache_hi:
+            raise AssertionError("samples are asked for in order")
+        if hi > self._cache_hi:
+            new_hi = max(hi, self._cache_hi + _AHEAD)
+            k = np.arange(self._cache_hi, new_hi, dtype=np.int64)
+            t_true, _ = sample_times(self.unit, k)
+            readings = self._sensor.measure(self.source.motion(self.unit, t_true), k)
+            raw, _ = to_samples(self.unit, readings, k)
+            keep = lo - c_lo
+            if self._cache_raw is not None and keep < len(self._cache_raw):
+                raw = np.concatenate((self._cache_raw[keep:], raw))
+                readings = {name: np.concatenate((self._cache_readings[name][keep:], values))
+                            for name, values in readings.items()}
+            self._cache_raw, self._cache_readings = raw, readings
+            self._cache_lo, self._cache_hi = lo, new_hi
+            c_lo = lo
+        a, b = lo - c_lo, hi - c_lo
+        return (self._cache_raw[a:b],
+                {name: values[a:b] for name, values in self._cache_readings.items()})
+
+    def _drop_ahead(self) -> None:
+        """Forget samples computed ahead (the source changed from now on)."""
+        if self._cache_raw is not None and self._cache_hi > self._k:
+            n = self._k - self._cache_lo
+            self._cache_raw = self._cache_raw[:n]
+            self._cache_readings = {k: v[:n] for k, v in self._cache_readings.items()}
+            self._cache_hi = self._k
+
     def _sample_block(self, lo: int, hi: int) -> tuple[bytes, bytes]:
         """Samples ``lo`` to ``hi - 1``: (SAMPLE frames or b"" when not streaming, replies)."""
+        raw, readings = self._physics(lo, hi)
         k = np.arange(lo, hi, dtype=np.int64)
-        t_true, _ = sample_times(self.unit, k)
-        motion = self.source.motion(self.unit, t_true)
-        readings = self._sensor.measure(motion)
-        cal = self.calibration
-        zero = (cal.zero_fb1_gf / 1000.0, cal.zero_fb2_gf / 1000.0)
-        samples, _ = to_samples(self.unit, readings, k, zero)
         extra = self._zero_step(readings, k) if self._zeroing is not None else b""
         if not self.streaming:
             return b"", extra
+        samples = raw.copy()
+        samples["fb1_gf"] -= self.calibration.zero_fb1_gf
+        samples["fb2_gf"] -= self.calibration.zero_fb2_gf
         samples["seq"] = (self._seq + np.arange(len(k))) & 0xFFFF
         self._seq += len(k)
-        return encode_samples(samples), extra
+        if len(samples) > 8:
+            return encode_samples(samples), extra
+        # live at real time: a sample or two per call, where one frame at a time is quicker
+        return b"".join(encode(Sample(*row.tolist())) for row in samples), extra
 
     # --- commands ----------------------------------------------------------------
 

@@ -179,18 +179,42 @@ def samples_before(unit: UnitParams, t_true_s: float) -> int:
 class Sensor:
     """The unit's gauges, accelerometer and gyro: motion in, engineering readings out.
 
-    Stateful only for its random streams (noise, road vibration filter), which
-    are drawn row by row: the output does not depend on how the samples are
-    split into blocks.
+    The sensor noise of sample ``k`` is a pure function of ``(seed, k)``, so
+    the output does not depend on how samples are split into blocks, and a
+    block may be computed again. The road vibration is filtered noise and
+    runs on from block to block: ask for blocks in order.
     """
+
+    _NOISE_BLOCK = 1024
 
     def __init__(self, unit: UnitParams, seed: int = 0) -> None:
         self.unit = unit
-        seq = np.random.SeedSequence(seed)
-        noise_seq, vib_seq = seq.spawn(2)
-        self._noise = np.random.default_rng(noise_seq)
-        self._vib_rng = np.random.default_rng(vib_seq)
+        self.seed = int(seed)
+        self._vib_rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0x7F]))
         self._vib_filter = None
+        self._noise_cache: dict[int, np.ndarray] = {}
+        self._next_k = 0
+
+    def _noise_rows(self, k: np.ndarray) -> np.ndarray:
+        """Standard normal noise (n, 8) of samples ``k`` (contiguous, increasing)."""
+        out = np.empty((len(k), 8))
+        if not len(k):
+            return out
+        size = self._NOISE_BLOCK
+        first, last = int(k[0]) // size, int(k[-1]) // size
+        for block in range(first, last + 1):
+            rows = self._noise_cache.get(block)
+            if rows is None:
+                seq = np.random.SeedSequence([self.seed, 0x5E, block])
+                rows = np.random.default_rng(seq).standard_normal((size, 8))
+                if len(self._noise_cache) > 4:
+                    self._noise_cache.clear()
+                self._noise_cache[block] = rows
+            lo = max(0, block * size - int(k[0]))
+            hi = min(len(k), (block + 1) * size - int(k[0]))
+            start = int(k[0]) + lo - block * size
+            out[lo:hi] = rows[start:start + hi - lo]
+        return out
 
     def _vibration(self, n: int, speed_mps: np.ndarray | None) -> np.ndarray:
         """Road vibration (n, 3) in bike axes, G: a frame resonance near 18 Hz."""
@@ -215,8 +239,15 @@ class Sensor:
         level = 1.0 if speed_mps is None else np.clip(np.asarray(speed_mps) / 8.0, 0.0, 1.5)
         return out * axis_share * self.unit.vibration_g_rms * np.asarray(level)[..., None]
 
-    def measure(self, motion: Motion) -> dict[str, np.ndarray]:
+    def measure(self, motion: Motion, k: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Readings in engineering units, before the firmware subtracts zero offsets.
+
+        Parameters
+        ----------
+        motion : Motion
+            At the times of samples ``k``.
+        k : ndarray of int, shape (n,), optional
+            Sample numbers (contiguous); by default the ones after the last call.
 
         Returns
         -------
@@ -253,7 +284,10 @@ class Sensor:
         fb1 = math.cos(alpha) * fn_kgf + math.sin(alpha) * ft_kgf
         fb2 = -math.sin(alpha) * fn_kgf + math.cos(alpha) * ft_kgf
 
-        noise = self._noise.standard_normal((n, 8))
+        if k is None:
+            k = np.arange(self._next_k, self._next_k + n)
+        self._next_k = int(k[-1]) + 1 if n else self._next_k
+        noise = self._noise_rows(np.asarray(k, dtype=np.int64))
         deg = 180.0 / math.pi
         return {
             "fb1_kgf": fb1 + u.gauge_zero_kgf[0] + u.gauge_noise_kgf * noise[:, 0],
@@ -298,7 +332,8 @@ def to_samples(unit: UnitParams, readings: dict, k: np.ndarray,
     for name, zero in (("fb1", zero_kgf[0]), ("fb2", zero_kgf[1])):
         raw = readings[f"{name}_kgf"]
         flags |= np.where(np.abs(raw) > f_lim, 0x01, 0).astype(np.uint8)
-        out[f"{name}_gf"] = np.rint((np.clip(raw, -f_lim, f_lim) - zero) * 1000.0)
+        # integer subtraction: the same counts whichever way the samples were computed
+        out[f"{name}_gf"] = np.rint(np.clip(raw, -f_lim, f_lim) * 1000.0) - round(zero * 1000.0)
     a_lim = min(unit.accel_range_g, 32.767)
     for name in ("ax", "ay", "az"):
         raw = readings[f"{name}_g"]
@@ -368,14 +403,17 @@ class RideSource:
     lean : bool
         Bends with lean; out of the saddle, the bike also rocks at the cadence.
     ripple : float
-        Relative crank speed ripple at twice the crank frequency (3 % on the
-        road; more on a trainer with a light flywheel).
+        Relative crank speed ripple at twice the crank frequency (about 2 % on
+        the road; more uphill or on a trainer with a light flywheel).
     leg_kgf : float
         Leg weight resting on the pedal while pedalling or coasting.
+    smooth_s : float
+        Moving average over the profile's cadence (a head unit's 1 Hz integer
+        rpm is steppier than the crank).
     """
 
     def __init__(self, profile: RideProfile, seed: int = 0, lean: bool = True,
-                 ripple: float = 0.03, leg_kgf: float = 4.0, smooth_s: float = 2.0) -> None:
+                 ripple: float = 0.02, leg_kgf: float = 4.0, smooth_s: float = 2.0) -> None:
         self.profile = profile
         self.lean = lean
         self.ripple = float(ripple)
@@ -400,11 +438,13 @@ class RideSource:
         self._power = profile.power_w
         speed = np.where(np.isnan(profile.speed_mps), 0.85 * omega, profile.speed_mps)
         self._speed = speed
-        self._accel = np.gradient(speed, t) if len(t) > 1 else np.zeros_like(speed)
+        # GPS speed is jumpy: a bike does not brake or speed up harder than this
+        self._accel = np.clip(np.gradient(speed, t), -4.0, 4.0)
         grade = np.nan_to_num(profile.grade_pct, nan=0.0)
         self._pitch = np.arctan(grade / 100.0)
         self._standing = profile.standing.astype(float)
         self._bends = self._schedule_bends(rng) if lean else np.zeros((0, 5))
+        self._bend_ends = self._bends[:, 0] + self._bends[:, 1]
 
     @property
     def duration_s(self) -> float:
@@ -462,7 +502,10 @@ class RideSource:
         lean_rate = np.zeros(n)
         a_lat = np.zeros(n)
         if self.lean:
-            for start, dur, radius, sign, mismatch in self._bends:
+            # only the bends that overlap this block (they are in time order)
+            first = np.searchsorted(self._bend_ends, t[0], side="right") if n else 0
+            last = np.searchsorted(self._bends[:, 0], t[-1], side="right") if n else 0
+            for start, dur, radius, sign, mismatch in self._bends[first:last]:
                 lo, hi = np.searchsorted(t, [start, start + dur])
                 if hi <= lo:
                     continue
@@ -681,23 +724,26 @@ def _simulate(unit: UnitParams, source, n: int, seed: int, zero_kgf, block: int)
     sensor = Sensor(unit, seed)
     samples = np.empty(n, dtype=SAMPLE_DTYPE)
     t_dev = np.empty(n, dtype=np.int64)
-    truth_parts: list[dict] = []
+    truth: dict[str, np.ndarray] = {}
     for lo in range(0, n, block):
         k = np.arange(lo, min(n, lo + block))
+        hi = lo + len(k)
         t_true, _ = sample_times(unit, k)
         motion = source.motion(unit, t_true)
-        readings = sensor.measure(motion)
-        samples[lo:lo + len(k)], t_dev[lo:lo + len(k)] = to_samples(unit, readings, k, zero_kgf)
-        truth_parts.append(motion.truth(unit))
-    truth = {key: np.concatenate([p[key] for p in truth_parts]) for key in truth_parts[0]} \
-        if truth_parts else {}
+        readings = sensor.measure(motion, k)
+        samples[lo:hi], t_dev[lo:hi] = to_samples(unit, readings, k, zero_kgf)
+        for key, values in motion.truth(unit).items():
+            if key not in truth:  # filled block by block: no second copy of hours of data
+                truth[key] = np.empty(n, dtype=np.asarray(values).dtype)
+            truth[key][lo:hi] = values
     table = samples_to_table(samples, t_dev) if n else np.zeros(0, dtype=TABLE_DTYPE)
     return SimResult(unit, table, samples, t_dev, truth)
 
 
 def simulate_ride(unit: UnitParams, profile: RideProfile, duration_s: float | None = None,
-                  seed: int = 0, lean: bool = True, ripple: float = 0.03,
-                  zero_kgf: tuple[float, float] = (0.0, 0.0), block: int = 1 << 17) -> SimResult:
+                  seed: int = 0, lean: bool = True, ripple: float = 0.02,
+                  zero_kgf: tuple[float, float] = (0.0, 0.0), smooth_s: float = 2.0,
+                  block: int = 1 << 17) -> SimResult:
     """Simulate the unit on a ride following ``profile``.
 
     Parameters
@@ -714,6 +760,10 @@ def simulate_ride(unit: UnitParams, profile: RideProfile, duration_s: float | No
         Crank speed ripple within a stroke (relative, at 2× crank frequency).
     zero_kgf : (float, float)
         Zero offsets the firmware subtracts (none stored by default).
+    smooth_s : float
+        Smoothing of the profile's cadence, seconds.
+    block : int
+        Samples computed at once (memory against speed; the result is the same).
 
     Returns
     -------
@@ -722,7 +772,7 @@ def simulate_ride(unit: UnitParams, profile: RideProfile, duration_s: float | No
     duration = profile.duration_s if duration_s is None else float(duration_s)
     if duration <= 0:
         raise UsageError("duration must be positive")
-    source = RideSource(profile, seed=seed, lean=lean, ripple=ripple)
+    source = RideSource(profile, seed=seed, lean=lean, ripple=ripple, smooth_s=smooth_s)
     n = samples_before(unit, duration)
     return _simulate(unit, source, n, seed, zero_kgf, block)
 

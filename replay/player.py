@@ -79,9 +79,9 @@ def nominal_playback(data: bytes, rate_hz: int | None = None) -> Playback:
     is_sample = (buf[cand] >= 3) & (buf[cand + 1] == 1) & (buf[cand + 2] == 1)
     ends = (cand[is_sample] + _SAMPLE_ENCODED + 1).astype(np.int64)
     t = np.arange(ends.size, dtype=float) / rate
-    if ends.size == 0 or ends[-1] < len(data):  # what follows the last sample
+    if ends.size == 0 or ends[-1] < len(data):  # what follows the last sample: one slot on
+        t = np.append(t, ends.size / rate)
         ends = np.append(ends, len(data))
-        t = np.append(t, ends.size / rate if t.size else 0.0)
     return Playback(data=data, ends=ends, t_s=t, timing="nominal")
 
 

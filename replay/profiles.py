@@ -17,8 +17,10 @@ import numpy as np
 
 from pedalcal.gateway.errors import InputError
 
-#: where the shared real rides are, when this runs inside the project checkout
-RIDES_DIR = Path(__file__).resolve().parents[2] / "shared" / "data" / "rides"
+#: the real rides: a copy ships with the package (shared/data/rides in the project)
+PACKAGED_RIDES_DIR = Path(__file__).resolve().parent / "data" / "rides"
+SHARED_RIDES_DIR = Path(__file__).resolve().parents[2] / "shared" / "data" / "rides"
+RIDES_DIR = PACKAGED_RIDES_DIR if PACKAGED_RIDES_DIR.is_dir() else SHARED_RIDES_DIR
 DEFAULT_RIDE = "vector-road-78min.csv"
 
 _PAUSE_S = 1.5  # a step in t_s longer than this is a pause (the unit records at 1 Hz)

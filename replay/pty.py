@@ -43,14 +43,15 @@ class PtyServer:
     link_dir : str or Path, optional
         Folder for the stable symlink (default: a new temporary folder).
     tick_s : float
-        Pacing period of the serving thread.
+        Longest sleep of the serving thread (it wakes when a sample is due or
+        the host writes).
     backlog_bytes : int
         Bytes kept for a host that reads slowly; beyond that the unit drops
         samples (and counts them in STATUS ``dropped``), as the firmware would.
     """
 
     def __init__(self, meter: FakeMeter, speed: float = 1.0, duration_s: float | None = None,
-                 link_dir: str | Path | None = None, tick_s: float = 0.005,
+                 link_dir: str | Path | None = None, tick_s: float = 0.02,
                  backlog_bytes: int = 1 << 16) -> None:
         if speed <= 0:
             raise UsageError("speed must be positive")
@@ -197,13 +198,16 @@ class PtyServer:
             sim0 = self.meter.t_true_s
             while not self._stop.is_set():
                 master = self._master
+                # sleep until the next sample is due (or the host writes), at most a tick
+                due = real0 + (self.meter.next_sample_s - sim0) / self.speed - time.monotonic()
+                wait_s = min(self.tick_s, max(0.0, due))
                 if master is not None:
                     try:
-                        readable, _, _ = select.select([master], [], [], self.tick_s)
+                        readable, _, _ = select.select([master], [], [], wait_s)
                     except (OSError, ValueError):  # closed by unplug meanwhile
                         readable = []
                 else:
-                    self._stop.wait(self.tick_s)
+                    self._stop.wait(wait_s)
                     readable = []
                 with self._lock:
                     if readable and self._master == master:

@@ -1,8 +1,6 @@
 """The ANT gateway end to end: pyserial on a real pty against the fake ANT stick."""
 
 import contextlib
-import json
-import logging
 
 import pytest
 
@@ -10,19 +8,15 @@ from pedalcal.gateway import cli_ant
 from pedalcal.gateway.ant import (
     KEY_ENV,
     AntGateway,
-    device_link_bytes_from_ant_capture,
-    load_network_key,
-    parse_key,
 )
 from pedalcal.gateway.dispatch import Listener
-from pedalcal.gateway.errors import CommandTimeout, DeviceError, LinkError, UsageError
+from pedalcal.gateway.errors import CommandTimeout, LinkError
 from pedalcal.gateway.inputs import read_recording
 from pedalcal.protocol import Info, Sample
 from pedalcal.protocol import antplus as ap
 from pedalcal.replay.fake_ant import (
     FakeAntStick,
     Faults,
-    SensorConfig,
     SimpleLink,
     segments_track,
 )
@@ -111,7 +105,9 @@ def test_wrong_key_never_pairs():
 
 def test_missed_messages_dropout_and_reopen():
     track = segments_track([("steady", 600, 95, 280)])
-    faults = Faults(miss_rate=0.15, dropouts=[(2.0, 7.0)])
+    # away at 2 s: RX fails, go to search at ~4 s, search timeout and closed at ~6.5 s, back
+    # at 8 s, found again well before a second search timeout
+    faults = Faults(miss_rate=0.15, dropouts=[(2.0, 6.0)])
     with running(track, speed=8, faults=faults, gw_kwargs={"search_timeout_s": 2.5}) as (
             stick, gw, rec):
         assert gw.wait_for(lambda: gw.counts["reopened"] >= 1, 15), rec.kinds()
@@ -124,7 +120,8 @@ def test_missed_messages_dropout_and_reopen():
         assert kinds.index("ant_searching") < kinds.index("ant_channel_closed") < kinds.index(
             "ant_reopened")
         assert stick.opens == 2
-        assert gw.counts["rx_fail"] >= stick.stats["missed"] > 0
+        missed = stick.stats["missed"]  # read first: the stick goes on missing
+        assert missed > 0 and gw.counts["rx_fail"] >= missed - 1
         assert gw.errors()["rx_fail"] == gw.counts["rx_fail"]
         # the first pages after re-pairing only seed: no spike from counters across the gap
         for r in gw.readings:
@@ -176,143 +173,93 @@ def test_tx_failing_for_good_gives_up():
         assert stick.stats["tx_failed"] == 3
 
 
-def test_raw_power_against_broadcast_shows_a_mis_set_alpha():
-    for stored, check in ((65.19, lambda d: abs(d) < 4), (60.0, lambda d: d < -10)):
-        link = SimpleLink(STEADY, alpha_deg=65.19, stored_alpha_deg=stored)
-        stick = FakeAntStick(STEADY, link, network_key=KEY, speed=4)
-        path = stick.start()
-        tp = cli_ant.TunnelPower(window_s=60)
-        gw = AntGateway(path, listeners=[tp], network_key=KEY)
-        try:
-            gw.start()
-            assert gw.wait_for(lambda: tp.link_power_w() is not None
-                               and len(gw.readings) > 8 and len(tp._samples) > 1000, 10)
-            diff = tp.link_power_w() - tp.unit_power_w()
-            assert check(diff), (stored, diff)
-            assert tp.alpha_deg == pytest.approx(stored)
-            assert "raw" in cli_ant.live_line(gw, tp)
-        finally:
-            gw.stop()
-            stick.stop()
-
-
-# --- the network key ------------------------------------------------------------------
-
-
-def test_key_sources(tmp_path):
-    assert load_network_key({KEY_ENV: KEY_HEX.upper()}) == KEY
-    assert load_network_key({KEY_ENV: "5e:ed:c0:de:8b:ad:f0:0d"}) == KEY
-    cfg = tmp_path / "config.toml"
-    cfg.write_text(f'ant_network_key = "{KEY_HEX}"\n')
-    assert load_network_key({}, cfg) == KEY
-    with pytest.raises(UsageError) as err:
-        load_network_key({}, tmp_path / "none.toml")
-    assert KEY_ENV in str(err.value) and "\n" not in str(err.value)
-    assert err.value.exit_code == 2
-    with pytest.raises(UsageError) as err:
-        parse_key("5eedc0de8badf00", KEY_ENV)
-    assert "5eedc0de" not in str(err.value)
-
-
-def test_no_key_refuses_ant_mode_with_exit_2(capsys, tmp_path):
-    from pedalcal.gateway import cli
-
-    with pytest.raises(SystemExit) as exit_:
-        cli.main(["monitor", "/dev/null-does-not-matter", "--ant", "--duration", "1"])
-    assert exit_.value.code == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and KEY_ENV in err[0]
-    with pytest.raises(UsageError, match=KEY_ENV):
-        cli_ant.device_ant("info", "/dev/null", 115200, False)
-
-
-def test_monitor_json_and_the_key_is_never_written(capsys, caplog, tmp_path, monkeypatch):
-    from pedalcal.gateway import cli
-
-    monkeypatch.setenv(KEY_ENV, KEY_HEX)
-    capture = tmp_path / "ant.bin"
-    extra = []
-    mcap_path = tmp_path / "ant.mcap"
-    try:
-        import pedalcal.gateway.sinks.recording  # noqa: F401 - written with issue 4
-
-        extra = ["--mcap", str(mcap_path)]
-    except ImportError:
-        pass
-    stick = FakeAntStick(STEADY, network_key=KEY, speed=4)
+@pytest.mark.parametrize("stored_alpha_deg, check", [
+    (65.19, lambda d: abs(d) < 4),  # α right: raw and broadcast agree
+    (60.0, lambda d: d < -10),  # α mis-set by 5°: F_T and the raw power come out low
+])
+def test_raw_power_against_broadcast_shows_a_mis_set_alpha(stored_alpha_deg, check):
+    link = SimpleLink(STEADY, alpha_deg=65.19, stored_alpha_deg=stored_alpha_deg)
+    stick = FakeAntStick(STEADY, link, network_key=KEY, speed=8)
     path = stick.start()
-    caplog.set_level(logging.DEBUG)
+    tp = cli_ant.TunnelPower(window_s=60)
+    gw = AntGateway(path, listeners=[tp], network_key=KEY)
     try:
-        with pytest.raises(SystemExit) as exit_:
-            cli.main(["monitor", path, "--ant", "--duration", "2.5", "--json",
-                      "--capture", str(capture)] + extra)
+        gw.start()
+        assert gw.wait_for(lambda: tp.link_power_w() is not None
+                           and len(gw.readings) > 8 and len(tp._samples) > 600, 10)
+        diff = tp.link_power_w() - tp.unit_power_w()
+        assert check(diff), diff
+        assert tp.alpha_deg == pytest.approx(stored_alpha_deg)
+        assert "raw" in cli_ant.live_line(gw, tp)
     finally:
-        stick.stop()
-    assert exit_.value.code in (0, None)
-    out = capsys.readouterr()
-    summary = json.loads(out.out)
-    for key in ("frames", "errors", "lost_samples", "duration_s", "alpha_deg", "sigma_deg",
-                "mean_power_w"):
-        assert key in summary
-    assert summary["mean_power_w"] == pytest.approx(250, abs=3)
-    assert summary["frames"]["ant_power_only"] > 0 and summary["frames"]["sample"] > 100
-    assert summary["ant"]["device_number"] == 12345
-    # the key appears nowhere: outputs, logs, the capture, the recording
-    files = [capture.read_bytes()] + ([mcap_path.read_bytes()] if extra else [])
-    texts = [out.out, out.err, caplog.text]
-    for form in (KEY_HEX, KEY_HEX.upper(), " ".join(KEY_HEX[i:i + 2] for i in range(0, 16, 2))):
-        assert all(form not in t for t in texts)
-        assert all(form.encode() not in f for f in files)
-    assert all(KEY not in f for f in files)
-    assert all(KEY_HEX not in repr(r.__dict__) for r in caplog.records)
-    # the capture reads back as a device-link recording with --ant
-    rec = read_recording(capture, ant=True)
-    assert len(rec.table) > 100 and rec.info is not None and rec.info.model == "PM-1"
-    assert len(device_link_bytes_from_ant_capture(capture.read_bytes())) > 1000
-
-
-# --- device commands --------------------------------------------------------------------
-
-
-def test_device_commands_over_ant(capsys):
-    track = segments_track([("coast", 600)])  # a zero wants the crank still
-    stick = FakeAntStick(track, network_key=KEY, speed=4)
-    path = stick.start()
-    try:
-        def run(action, **values):
-            assert cli_ant.device_ant(action, path, 115200, True, network_key=KEY,
-                                      **values) == 0
-            return json.loads(capsys.readouterr().out)
-
-        zero = run("zero")
-        assert zero["success"] and zero["calibration_value"] == 6279
-        cal = run("calibration")
-        assert cal == {"device_number": 12345, "alpha_deg": pytest.approx(65.19),
-                       "beta_deg": pytest.approx(0.24), "crank_length_mm": 172.5}
-        cal = run("set-calibration", alpha=66.1234, beta=-0.5, crank_length=175.0)
-        assert cal["alpha_deg"] == pytest.approx(66.1234)
-        assert cal["beta_deg"] == pytest.approx(-0.5) and cal["crank_length_mm"] == 175.0
-        assert stick.sensor.alpha_100udeg == 661234
-        info = run("info")
-        assert info["serial"] == 0x00ABCDEF and info["manufacturer_id"] == 255
-        assert info["battery_v"] == pytest.approx(3.9, abs=0.01)
-        assert info["battery_status"] == "good" and info["sw_version"] == "1.400"
-        with pytest.raises(DeviceError, match="refused"):
-            cli_ant.device_ant("set-calibration", path, 115200, False, network_key=KEY,
-                               alpha=200.0)
-        with pytest.raises(UsageError):
-            cli_ant.device_ant("set-calibration", path, 115200, False, network_key=KEY,
-                               imu_offset=10.0)
-    finally:
+        gw.stop()
         stick.stop()
 
 
-def test_zero_refused_by_the_sensor():
-    stick = FakeAntStick(segments_track([("coast", 600)]), network_key=KEY, speed=4,
-                         sensor=SensorConfig(refuse_zero=True))
+def test_estimator_works_through_the_tunnel(tmp_path):
+    """The fake meter's physics through the burst tunnel: α from the ANT capture."""
+    np = pytest.importorskip("numpy")
+    from pedalcal.estimator import Geometry, estimate
+    from pedalcal.replay.meter import FakeMeter
+    from pedalcal.replay.physics import UnitParams
+    from pedalcal.replay.profiles import RideProfile
+
+    profile = RideProfile(np.array([0.0, 600.0]), np.array([90.0, 90.0]),
+                          np.array([250.0, 250.0]))
+    meter = FakeMeter(UnitParams(alpha_deg=62.0), profile, seed=1)
+    capture = tmp_path / "ride.bin"
+    from pedalcal.gateway.sinks.estimator import EstimatorSink
+
+    online = EstimatorSink()
+    with running(profile, meter, speed=12, gw_kwargs={"capture_path": capture},
+                 faults=Faults(burst_loss_rate=0.02)) as (stick, gw, rec):
+        gw.dispatcher.add(online)
+        assert gw.wait_for(lambda: gw.decoder.stats.frames["sample"] >= 3000, 20)
+        assert gw.readings[-1].power_w == pytest.approx(250, abs=3)
+    # the online estimator ran on the tunnelled samples
+    live = online.latest
+    assert live is not None and live.sigma_deg is not None
+    assert abs(live.alpha_deg - 62.0) < 4 * live.sigma_deg + 0.5
+    assert live.mean_power_w == pytest.approx(250, rel=0.1)
+    recording = read_recording(capture, ant=True)
+    cal = recording.calibration
+    assert cal is not None and len(recording.table) >= 2900
+    result = estimate(recording.table, Geometry(cal.beta_deg, cal.crank_length_mm,
+                                                cal.imu_offset_mm))
+    assert result.sigma_deg is not None and result.sigma_deg < 3
+    assert abs(result.alpha_deg - 62.0) < max(1.0, 3 * result.sigma_deg)
+
+
+def test_capture_blanks_an_echoed_key(tmp_path):
+    """A stick's serial error echoes what it got: the key must not reach the capture."""
+    from pedalcal.gateway.ant import _Capture
+    from pedalcal.protocol import ant
+
+    echo = ant.SerialError(2, ant.set_network_key(1, KEY)).encode()
+    wire = ant.broadcast_data(0, bytes(range(1, 9))) + echo + ant.broadcast_data(0, b"\x01" * 8)
+    cap = _Capture(tmp_path / "x.bin")
+    cap.open(KEY)
+    for i in range(0, len(wire), 5):  # the key straddles reads
+        cap.write(wire[i:i + 5])
+    cap.close()
+    data = (tmp_path / "x.bin").read_bytes()
+    assert len(data) == len(wire) and KEY not in data
+    assert data.replace(bytes(8), KEY, 1) == wire
+
+
+def test_stick_unplugged_is_reported():
+    stick = FakeAntStick(STEADY, network_key=KEY, speed=8)
     path = stick.start()
+    rec = Recorder()
+    gw = AntGateway(path, listeners=[rec], network_key=KEY)
     try:
-        with pytest.raises(DeviceError, match="0xAF"):
-            cli_ant.device_ant("zero", path, 115200, False, network_key=KEY)
+        gw.start()
+        assert gw.wait_for(lambda: gw.paired_device is not None, 10)
+        stick.stop()  # the pty goes away under pyserial
+        assert gw.wait_for(lambda: gw.link_lost, 5)
+        assert "disconnected" in rec.kinds()
+        with pytest.raises(LinkError):
+            gw.send_acknowledged(ap.manual_zero_request(), retries=0, timeout_s=0.2)
     finally:
+        gw.stop()
         stick.stop()

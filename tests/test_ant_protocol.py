@@ -238,3 +238,61 @@ def test_tunnel_failed_transfer_and_unfinished_transfer():
     packets = [p for p in ant.burst_packets(0, stream) if rng.random() > 0.1]
     data, tunnel = _tunnel_out(packets)
     assert all(m.raw in frames for m in StreamDecoder().feed(data))
+
+
+def _stream_reference(data, chunk=7):
+    dec, tunnel, out = ant.AntStreamDecoder(), ant.BurstTunnel(), bytearray()
+    for i in range(0, len(data), chunk):
+        for msg in dec.feed(data[i:i + chunk]):
+            if isinstance(msg, ant.BurstData):
+                out += tunnel.feed(msg)
+            elif isinstance(msg, ant.ChannelEvent) and msg.is_rf_event and msg.code in (
+                    ant.EventCode.TRANSFER_RX_FAILED, ant.EventCode.TRANSFER_SEQUENCE_NUMBER_ERROR):
+                out += tunnel.fail()
+    return bytes(out), tunnel.losses
+
+
+def _capture(rng, n_frames=60):
+    stream = b"".join(_link_stream(n_frames))
+    parts = []
+    for i, p in enumerate(ant.burst_packets(0, stream)):
+        if i % 9 == 4:
+            parts.append(ant.broadcast_data(0, bytes(rng.randrange(256) for _ in range(8))))
+        if i % 23 == 11:
+            parts.append(ant.ChannelEvent(0, 1, ant.EventCode.TRANSFER_RX_FAILED).encode())
+        ext = ant.ExtendedData(0xE0, 12345, 11, 5, rssi_type=ant.RSSI_DBM, rssi_dbm=-50,
+                               threshold_dbm=-90, timestamp_32768hz=i) if i % 5 == 0 else None
+        parts.append(ant.BurstData(0, p.payload, ext, sequence=p.sequence, last=p.last).encode())
+        parts.append(b"\x00" * rng.randrange(3))
+    return bytearray(b"".join(parts))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.integers(0, 40))
+def test_bulk_tunnel_matches_the_stream_path(seed, n_damage):
+    rng = random.Random(seed)
+    data = _capture(rng)
+    for _ in range(n_damage):  # flipped bytes, cut bytes, stray 0xA4
+        i = rng.randrange(len(data))
+        kind = rng.randrange(3)
+        if kind == 0:
+            data[i] ^= 1 << rng.randrange(8)
+        elif kind == 1:
+            del data[i:i + rng.randrange(1, 20)]
+        else:
+            data.insert(i, 0xA4)
+    data = bytes(data[:len(data) - rng.randrange(20)])  # the capture may end mid-message
+    assert ant.tunnel_bytes(data) == _stream_reference(data)
+
+
+def test_bulk_tunnel_clean_capture():
+    frames = _link_stream(60)
+    data = bytes(_capture(random.Random(1)))
+    out, losses = ant.tunnel_bytes(data)
+    events = (len(ant.burst_packets(0, b"".join(frames))) + 11) // 23
+    # each failed-transfer event is a gap, and so is the packet after it that carries on a
+    # transfer the tunnel was told had failed
+    assert losses == 2 * events
+    got = [m.raw for m in StreamDecoder().feed(out)]
+    assert 0 < len(got) < len(frames) and all(g in frames for g in got)
+    assert ant.tunnel_bytes(b"") == (b"", 0) and ant.tunnel_bytes(b"\xa4") == (b"", 0)

@@ -460,3 +460,70 @@ def test_unit_restarted_during_unplug_keeps_device_time_monotonic(unit):
     assert all(b - a == 10_000 for a, b in zip(t[30:], t[31:], strict=False))
     gap = next(e for e in rec.events if e.kind == "gap")
     assert gap.data["restarted"] and gap.data["lost_samples"] > 0
+
+
+def test_joining_mid_frame_is_not_a_wire_error(tmp_path):
+    r = Responder(tmp_path, ignore=1000)  # silent to commands: only what the test sends
+    rec = Recorder()
+    gw = make_gateway(r.start(), rec)
+    gw.start(hello_timeout_s=0)
+    try:
+        r.send(encode(sample(0))[17:] + encode(sample(1)))  # the tail of a frame, then one
+        assert gw.wait_for(lambda: len(rec.samples()) == 1, 3)
+        r.send(b"\x01\x02\x00")  # after joining, a bad frame is a wire error again
+        r.send(encode(sample(2)))
+        assert gw.wait_for(lambda: len(rec.samples()) == 2, 3)
+    finally:
+        gw.stop()
+        r.stop()
+    assert gw.stats.join_partial == 1
+    assert sum(gw.decoder.stats.errors.values()) == 1
+    assert rec.samples()[0] == sample(1)
+
+
+def test_reader_failure_is_reported_not_silent(unit):
+    rec = Recorder()
+    gw = make_gateway(unit.start(), rec)
+    gw.start()
+    try:
+        def broken(data):
+            raise RuntimeError("decoder bug")
+
+        gw.decoder.feed = broken
+        unit.send(encode(sample(0)))
+        assert gw.wait_for(lambda: gw.error is not None, 3)
+    finally:
+        gw.stop()
+    ev = next(e for e in rec.events if e.kind == "reader_error")
+    assert ev.level == "error" and "decoder bug" in ev.text
+
+
+def test_socket_url_and_its_disconnect(tmp_path):
+    import socket
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    port = srv.getsockname()[1]
+    accepted = []
+
+    def serve():
+        conn, _ = srv.accept()
+        accepted.append(conn)
+        conn.recv(100)  # the gateway's hello: it is open (opening flushes what came before)
+        conn.sendall(b"".join(encode(sample(i)) for i in range(20)))
+
+    t = threading.Thread(target=serve, daemon=True)
+    t.start()
+    rec = Recorder()
+    gw = make_gateway(f"socket://127.0.0.1:{port}", rec, reconnect_s=5)
+    gw.start(hello_timeout_s=0)
+    try:
+        assert gw.wait_for(lambda: len(rec.samples()) == 20, 3)
+        t.join(2)
+        accepted[0].close()  # the far end goes away
+        assert gw.wait_for(lambda: "disconnected" in rec.kinds(), 3)
+    finally:
+        gw.stop()
+        srv.close()
+    assert rec.samples() == [sample(i) for i in range(20)]

@@ -27,7 +27,6 @@ from pedalcal.gateway.sinks.mcap import (
 )
 from pedalcal.protocol import (
     Ack,
-    Calibration,
     Info,
     Log,
     Sample,
@@ -302,7 +301,7 @@ KILLED_WRITER = textwrap.dedent("""
         sink.on_raw(frame, time.time())
         for msg in dec.feed(frame):
             sink.on_message(msg, time.time())
-        print(i + 1, time.monotonic(), flush=True)
+        print(i + 1, flush=True)
 """)
 
 
@@ -311,9 +310,9 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path):
     proc = subprocess.Popen([sys.executable, "-c", KILLED_WRITER, str(path)],
                             stdout=subprocess.PIPE, text=True)
     try:
-        sent, t_kill = 0, 0.0
+        sent = 0
         for line in proc.stdout:  # blocks on the writer's own progress lines
-            sent, t_kill = int(line.split()[0]), float(line.split()[1])
+            sent = int(line)
             if sent >= 2500:  # 2.5 s of real time
                 break
         os.kill(proc.pid, signal.SIGKILL)

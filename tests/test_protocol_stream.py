@@ -176,3 +176,11 @@ def test_bulk_decoder_agrees_with_the_stream_decoder_on_damaged_data():
     assert cap.stats.errors == dec.stats.errors
     assert cap.stats.frames == dec.stats.frames
     assert cap.stats.lost_samples == dec.stats.lost_samples
+
+
+def test_bulk_decoder_on_tiny_and_empty_inputs():
+    for data in (b"", b"\x00", b"\x01\x02", encode(GOOD[0])[:-1], b"\x01" * 500):
+        cap = decode_capture(data)
+        assert len(cap.samples) == 0
+    assert decode_capture(b"\x01" * 500).stats.errors == {"oversize": 1}
+    assert len(decode_capture(encode(GOOD[0])).samples) == 1

@@ -31,6 +31,12 @@ def test_ride_to_bin_and_csv(tmp_path):
     assert len(cap.samples) == 2001 and cap.stats.errors == {}
     cals = [m for _, m in cap.messages if m.type_name == "calibration"]
     assert cals[0].alpha_deg == -40.0
+    wrong = tmp_path / "wrong.bin"
+    assert run("ride", "--out", str(wrong), "--duration", "1", "--alpha", "-40",
+               "--stored-alpha", "50", "--sensor-errors").returncode == 0
+    cal = next(m for _, m in decode_capture(wrong.read_bytes()).messages
+               if m.type_name == "calibration")
+    assert cal.alpha_deg == 50.0
     csv = tmp_path / "ride.csv"
     assert run("ride", "--out", str(csv), "--duration", "20", "--alpha", "-40", "--seed", "2",
                "--start", "600").returncode == 0

@@ -250,3 +250,10 @@ def test_set_phase_needs_a_static_source():
     meter, _ = booted()
     with pytest.raises(UsageError):
         meter.set_phase("moving")
+
+
+def test_output_does_not_depend_on_how_time_is_cut():
+    big = capture_bytes(FakeMeter(UnitParams(), PROFILE, seed=5), 3.0, chunk_s=3.0)
+    small = capture_bytes(FakeMeter(UnitParams(), PROFILE, seed=5), 3.0, chunk_s=0.01)
+    odd = capture_bytes(FakeMeter(UnitParams(), PROFILE, seed=5), 3.0, chunk_s=0.043)
+    assert big == small == odd

@@ -279,3 +279,14 @@ def test_table_is_the_interchange_dtype():
     assert sim.table.dtype == TABLE_DTYPE
     assert sim.table["t_s"][0] == 0.0
     assert len(sim.table) == len(sim.truth["t_true_s"]) == samples_before(UnitParams(), 3.0)
+
+
+def test_the_packaged_rides_are_the_shared_ones():
+    from pedalcal.replay.profiles import PACKAGED_RIDES_DIR, SHARED_RIDES_DIR
+
+    packaged = sorted(PACKAGED_RIDES_DIR.glob("*.csv"))
+    assert len(packaged) == 4 and RIDES_DIR == PACKAGED_RIDES_DIR
+    if not SHARED_RIDES_DIR.is_dir():
+        pytest.skip("no shared folder next to this checkout to compare with")
+    for path in packaged:
+        assert path.read_bytes() == (SHARED_RIDES_DIR / path.name).read_bytes()

@@ -110,3 +110,26 @@ def test_serve_demo_streams_a_real_ride_and_cleans_up():
             assert sum(wz) / len(wz) > 300_000  # pedalling, not stopped at a light
     assert not os.path.lexists(path)
     assert not os.path.exists(os.path.dirname(path))
+
+
+def test_what_the_pty_carries_is_what_the_physics_made():
+    import numpy as np
+
+    from pedalcal.replay.physics import samples_before, simulate_ride
+
+    unit = UnitParams(clock_ppm=-60.0)
+    last = samples_before(unit, 6.0) - 1  # a slow clock: sample 600 is just after 6 s
+    srv = PtyServer(FakeMeter(unit, PROFILE, seed=3), speed=25.0, duration_s=6.0)
+    with srv, serial.Serial(srv.path, timeout=0.05) as port:
+        dec = StreamDecoder()
+        msgs = read_until(port, dec, lambda m: any(
+            x.type_name == "sample" and x.seq == last for x in m), timeout_s=5.0)
+        assert srv.wait(timeout_s=5.0)
+    got = [x for x in msgs if x.type_name == "sample"]
+    sim = simulate_ride(unit, PROFILE, duration_s=6.0, seed=3)
+    first = got[0].seq  # opening the port may have flushed the first bytes
+    assert last == 599 and [s.seq for s in got] == list(range(first, last + 1))
+    rows = np.array([tuple(getattr(s, n) for n in sim.samples.dtype.names) for s in got],
+                    dtype=sim.samples.dtype)
+    np.testing.assert_array_equal(rows, sim.samples[first:])
+    assert dec.stats.errors == {} and dec.stats.lost_samples == 0

@@ -257,3 +257,20 @@ def test_serve_binds_localhost_only():
     finally:
         sink.stop()
     assert sink._web is None
+
+
+def test_a_viewer_that_cannot_open_a_window_is_noticed_quickly(monkeypatch):
+    import pedalcal.gateway.sinks.rerun as rerun_sink
+
+    monkeypatch.setattr(rerun_sink, "DEFAULT_GRPC_PORT", free_port())
+    monkeypatch.setenv("DISPLAY", ":97")  # no X server there
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    lines: list[str] = []
+    sink = RerunSink("spawn", announce=lines.append)
+    t0 = time.monotonic()
+    sink.open()
+    assert time.monotonic() - t0 < 8.0  # not the SDK's 11 s stall
+    assert not sink.enabled and len(lines) == 1 and "could not start" in lines[0]
+    sink.on_message(Sample(1, 10, 0, 0, 0, 0, 0, 0, 0, 0, 0), 1.0)
+    sink.stop()
+    assert len(lines) == 1

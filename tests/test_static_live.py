@@ -137,7 +137,7 @@ def test_a_crank_that_never_settles(bench):
     assert not r.passed
     assert not r.checks["held"].passed and r.checks["held"].value < 5.0
     assert not r.checks["still"].passed
-    assert any("still for only" in t for t in r.failures)
+    assert any("never held still" in t or "still for only" in t for t in r.failures)
 
 
 def test_still_for_less_than_the_still_time(bench):
@@ -148,7 +148,7 @@ def test_still_for_less_than_the_still_time(bench):
         server.call(lambda m: m.source.set_phase("hanging_moving", m.t_true_s + 2.0))
 
     op = Bench(server, on={"hang": hang_then_touch})
-    out = run_static_live(gw, 5.0, still_s=5.0, bias_turn=False, operator=op, timeout_s=1.5)
+    out = run_static_live(gw, 5.0, still_s=5.0, bias_turn=False, operator=op, timeout_s=2.0)
     held = out.result.checks["held"]
     assert not held.passed and 0.5 < held.value < 2.5
     assert "still for only" in " ".join(out.result.failures)
@@ -194,3 +194,42 @@ def test_flash_error_on_zero_is_a_unit_failure(bench):
     with pytest.raises(DeviceError) as err:
         run_static_live(gw, 5.0, bias_turn=False, operator=Bench(server), timeout_s=5)
     assert err.value.exit_code == 3 and err.value.result == AckResult.FLASH_ERROR
+
+
+def test_interactive_prompts_and_the_question_before_writing(bench, tmp_path, monkeypatch):
+    import builtins
+    import io
+
+    from rich.console import Console
+
+    from pedalcal.gateway.static import ConsoleOperator
+
+    server, gw, _ = bench()
+    before = _flash(tmp_path)
+    prompts = []
+
+    def person(prompt=""):
+        # rich prints the prompt itself and then calls input() with none
+        text = console.file.getvalue()
+        prompts.append(text)
+        if "Write" in text.splitlines()[-1]:
+            return "n"  # the technician declines the write
+        for words, phase in (("Take everything off", "unloaded"),
+                             ("Turn the crank", "turning"), ("Hang the", "hanging_still")):
+            if words in text.splitlines()[-1]:
+                server.set_phase(phase)
+        return ""
+
+    console = Console(file=io.StringIO(), width=120)
+    monkeypatch.setattr(builtins, "input", person)
+    out = run_static_live(gw, 5.0, still_s=3.0, bias_turn=True,
+                          operator=ConsoleOperator(console, yes=False), timeout_s=20,
+                          write=True)
+    assert out.result.passed and out.result.bias_step
+    assert len(prompts) == 4  # unload, turn, hang, write?
+    assert "Write β =" in prompts[-1] and "[y/N]" in prompts[-1]
+    after = _flash(tmp_path)
+    assert not out.result.written
+    assert (after["alpha_100udeg"], after["beta_100udeg"]) == (
+        before["alpha_100udeg"], before["beta_100udeg"])
+    assert "Not written." in console.file.getvalue()

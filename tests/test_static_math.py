@@ -186,7 +186,7 @@ def test_a_crank_that_never_settles_fails_and_says_so():
     assert not r.passed
     failed = {n for n, c in r.checks.items() if not c.passed}
     assert "held" in failed and ("still" in failed or "steady" in failed)
-    assert any("still for only" in t for t in r.failures)
+    assert any("never held still" in t or "still for only" in t for t in r.failures)
 
 
 def test_too_short_still_time():
@@ -238,3 +238,17 @@ def test_random_units_are_measured_within_their_sigma():
     z = np.array(z)
     assert np.all(np.abs(z) < 4.5)
     assert 0.5 < np.std(z) < 1.6  # σ is neither hopeful nor timid
+
+
+def test_a_hand_turn_with_a_pause_still_counts():
+    unit = UnitParams(accel_bias_g=(-0.02, 0.03, 0.0))
+    scen = StaticScenario(5.0, (("unloaded", 1.0), ("turning", 5.0), ("unloaded", 1.0)),
+                          turn_period_s=8.0)  # stopped after 5 of its 8 s ...
+    first = simulate_static(unit, 5.0, scen, seed=1).table
+    assert find_bias_turn(first, 5.0) is None  # ... so not a full turn
+    # ... and a second turn right after: the two halves together sweep more than 360°
+    scen = StaticScenario(5.0, (("unloaded", 1.0), ("turning", 5.0), ("unloaded", 1.0),
+                                ("turning", 9.0)), turn_period_s=8.0)
+    table = simulate_static(unit, 5.0, scen, seed=1).table
+    span = find_bias_turn(table, 5.0)
+    assert span is not None and table["t_s"][span[0]] < 2.0

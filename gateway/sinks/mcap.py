@@ -306,13 +306,17 @@ class McapSink(Listener):
 
     # -- listener --
     def on_raw(self, data: bytes, t_host_s: float) -> None:
+        self.write_raw(data, int(t_host_s * 1e9))
+
+    def write_raw(self, data: bytes, log_time_ns: int) -> None:
+        """A raw chunk with an exact log time (``on_raw`` with nanoseconds)."""
         if not data:
             return
         with self._lock:
             if not self._ready():
                 return
             ch = self._channel(RAW_TOPIC, None, RAW_ENCODING)
-            self._add(ch, RAW_TOPIC, t_host_s, bytes(data))
+            self._add(ch, RAW_TOPIC, log_time_ns, bytes(data))
 
     def on_message(self, message: Message, t_host_s: float) -> None:
         with self._lock:
@@ -391,10 +395,10 @@ class McapSink(Listener):
             self._channels[topic] = ch
         return ch
 
-    def _add(self, channel: int, topic: str, t_host_s: float, data: bytes) -> None:
+    def _add(self, channel: int, topic: str, t_ns: int, data: bytes) -> None:
         # log times never go backwards in the file (a host clock step would
         # otherwise make chunks overlap on the timeline)
-        t_ns = max(int(t_host_s * 1e9), self._last_ns)
+        t_ns = max(int(t_ns), self._last_ns)
         self._last_ns = t_ns
         self._writer.add_message(channel_id=channel, log_time=t_ns, data=data,
                                  publish_time=t_ns)
@@ -405,7 +409,8 @@ class McapSink(Listener):
 
     def _write_json(self, topic: str, schema: dict, t_host_s: float, body: dict) -> None:
         ch = self._channel(topic, schema)
-        self._add(ch, topic, t_host_s, json.dumps(body, separators=(",", ":")).encode())
+        self._add(ch, topic, int(t_host_s * 1e9),
+                  json.dumps(body, separators=(",", ":")).encode())
 
     def _write_block(self) -> None:
         if not self._block:
@@ -513,6 +518,9 @@ class _Scanner:
         self.metadata: dict[str, dict[str, str]] = {}
         self.truncated = False
         self._pieces: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # data, t, len
+        self._batch: list[tuple[bytes, np.ndarray]] = []  # chunks waiting to be cut
+        self._batch_bytes = 0
+        self._zstd = None
 
     def _want(self, channel: int) -> bool:
         return self.topics.get(channel) == self.topic
@@ -523,6 +531,7 @@ class _Scanner:
         self.topics[cid] = topic
 
     def _keep(self, found: list[tuple[int, bytes]]) -> None:
+        self._end_batch()
         if found:
             self._pieces.append((
                 np.frombuffer(b"".join(bytes(d) for _, d in found), np.uint8),
@@ -598,9 +607,11 @@ class _Scanner:
         packed, comp, usize = chunk
         try:
             if comp == "zstd":
-                import zstandard
+                if self._zstd is None:
+                    import zstandard
 
-                buf = zstandard.ZstdDecompressor().decompress(packed, max_output_size=usize)
+                    self._zstd = zstandard.ZstdDecompressor()
+                buf = self._zstd.decompress(packed, max_output_size=usize)
             elif comp == "lz4":
                 import lz4.frame
 
@@ -615,54 +626,83 @@ class _Scanner:
             self.truncated = True
             return
         if not indexes or not all(c in self.topics for c in indexes):
+            self._end_batch()  # keep the file order
             self._walk(buf)  # no index, or it names a channel first defined in here
             return
         wanted = [idx for c, idx in indexes.items() if self._want(c)]
         if not wanted:
             return
-        idx = np.concatenate(wanted)
-        order = np.argsort(idx[:, 1], kind="stable")
-        got = _cut(np.frombuffer(buf, dtype=np.uint8), idx[order, 1].astype(np.int64))
-        if got is None:  # the index does not match the records
-            self._walk(buf)
+        self._batch.append((buf, wanted[0] if len(wanted) == 1 else np.concatenate(wanted)))
+        self._batch_bytes += len(buf)
+        if self._batch_bytes >= _BATCH_BYTES:
+            self._end_batch()
+
+    def _end_batch(self) -> None:
+        """Cut the payloads out of a batch of decompressed chunks, all at once."""
+        if not self._batch:
             return
-        self._pieces.append((got[0], idx[order, 0].astype(np.int64), got[1]))
+        bufs = [b for b, _ in self._batch]
+        idxs = [i for _, i in self._batch]
+        self._batch, self._batch_bytes = [], 0
+        big = np.frombuffer(b"".join(bufs), dtype=np.uint8)
+        sizes = np.array([len(b) for b in bufs], dtype=np.int64)
+        counts = np.array([len(i) for i in idxs], dtype=np.int64)
+        rows = np.concatenate(idxs)
+        bases = np.cumsum(sizes) - sizes
+        off = rows[:, 1].astype(np.int64) + np.repeat(bases, counts)
+        t = rows[:, 0].astype(np.int64)
+        limit = np.repeat(bases + sizes, counts)
+        if off.size > 1 and np.any(np.diff(off) <= 0):  # other writers sort by time
+            order = np.argsort(off, kind="stable")
+            off, t, limit = off[order], t[order], limit[order]
+        got = _cut(big, off, limit)
+        if got is None:  # an index that does not match its chunk: parse those records
+            for b in bufs:
+                self._walk(b)
+            return
+        self._pieces.append((got[0], t, got[1]))
 
     def result(self) -> RawLog:
+        self._end_batch()
+
         def cat(parts: list[np.ndarray], dtype: type) -> np.ndarray:
             return np.concatenate(parts) if parts else np.zeros(0, dtype)
 
         return RawLog(
-            data=cat([p[0] for p in self._pieces], np.uint8).tobytes(),
+            data=b"".join(p[0].tobytes() if isinstance(p[0], np.ndarray) else p[0]
+                          for p in self._pieces),
             log_time_ns=cat([p[1] for p in self._pieces], np.int64),
             lengths=cat([p[2] for p in self._pieces], np.int64),
             metadata=self.metadata, truncated=self.truncated,
         )
 
 
-def _cut(buf: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """Payloads of the message records at ``offsets`` of a decompressed chunk, joined.
+_BATCH_BYTES = 4 << 20  # decompressed bytes handled per vectorised cut
 
-    Returns None when a record there is not a message (a bad index).
+
+def _cut(buf: np.ndarray, offsets: np.ndarray,
+         limit: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Payloads of the message records at ``offsets`` of ``buf``, joined.
+
+    ``limit`` is the end of the chunk each record lies in. Returns None when a
+    record there is not a message or overruns its chunk (a bad index).
     """
-    n = len(buf)
     if offsets.size == 0:
         return np.zeros(0, np.uint8), np.zeros(0, np.int64)
-    if offsets.max() + 9 + _MSG_HEADER > n:
-        return None
-    if not np.all(buf[offsets] == OP_MESSAGE):
+    if np.any(offsets + 9 + _MSG_HEADER > limit) or not np.all(buf[offsets] == OP_MESSAGE):
         return None
     head = buf[offsets[:, None] + np.arange(1, 9)]
     length = np.ascontiguousarray(head).view("<u8").reshape(-1).astype(np.int64)
     start = offsets + 9 + _MSG_HEADER
-    end = offsets + 9 + length
-    if np.any(end > n) or np.any(end < start):
+    size = length - _MSG_HEADER
+    if np.any(size < 0) or np.any(start + size > limit):
         return None
-    marks = np.zeros(n + 1, dtype=np.int8)
-    marks[start] += 1
-    np.subtract.at(marks, end, 1)
-    mask = np.cumsum(marks, dtype=np.int8)[:n].astype(bool)
-    return buf[mask], end - start
+    total = int(size.sum())
+    kind = np.int32 if len(buf) < (1 << 31) else np.int64
+    first = (np.cumsum(size) - size).astype(kind)
+    take = np.arange(total, dtype=kind)
+    take += np.repeat(start.astype(kind) - first, size)
+    return buf[take], size
 
 
 def read_raw(path: str | Path, topic: str = RAW_TOPIC) -> RawLog:
@@ -720,7 +760,7 @@ def read_mcap(path: str | Path):
     return recording_from_bytes(data, path)
 
 
-def write_mcap(data: bytes, ends: np.ndarray, t_host_s: np.ndarray, path: str | Path,
+def write_mcap(data: bytes, ends: np.ndarray, log_time_ns: np.ndarray, path: str | Path,
                metadata: dict[str, Any] | None = None) -> McapSink:
     """Write raw link bytes, chunk by chunk, and everything decoded from them, to ``path``.
 
@@ -730,8 +770,8 @@ def write_mcap(data: bytes, ends: np.ndarray, t_host_s: np.ndarray, path: str | 
         Raw device-link bytes.
     ends : ndarray, shape (m,), int
         End offset of each chunk in ``data``.
-    t_host_s : ndarray, shape (m,), float
-        Host time of each chunk (recorded, or nominal for a ``.bin``).
+    log_time_ns : ndarray, shape (m,), int
+        Host time of each chunk, ns since the epoch (recorded, or nominal for a ``.bin``).
     path : str or Path
     metadata : dict, optional
 
@@ -747,12 +787,13 @@ def write_mcap(data: bytes, ends: np.ndarray, t_host_s: np.ndarray, path: str | 
     sink.open()
     try:
         start = 0
-        for end, t in zip(np.asarray(ends).tolist(), np.asarray(t_host_s).tolist(), strict=True):
+        for end, t_ns in zip(np.asarray(ends).tolist(),
+                             np.asarray(log_time_ns, dtype=np.int64).tolist(), strict=True):
             chunk = data[start:end]
             start = end
-            sink.on_raw(chunk, t)
+            sink.write_raw(chunk, t_ns)
             for msg in decoder.feed(chunk):
-                sink.on_message(msg, t)
+                sink.on_message(msg, t_ns * 1e-9)
     finally:
         sink.stop()
     return sink

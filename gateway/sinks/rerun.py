@@ -22,6 +22,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -199,33 +200,38 @@ def derive(fb1_kgf, fb2_kgf, ax_g, ay_g, wz_dps, alpha_deg: float,
 class Selection:
     """The paper's data selection (section III-A), causal and stateful, for plotting.
 
-    A sample is selected when ω > 6 rad/s and |ω̇| < 2.5 rad/s² (ω low-passed
-    at about 2 Hz) have held for 5 s. The estimator decides what it really
-    uses; this shows a technician which stretches qualify.
+    A sample is selected when ω > 6 rad/s and |ω̇| < 2.5 rad/s² (ω averaged
+    over the last ``window_s``, a causal low-pass of about 2 Hz) have held for
+    5 s. The estimator decides what it really uses; this shows a technician
+    which stretches qualify. Calling it block by block gives the same flags
+    as one call on the whole run.
     """
 
-    def __init__(self, tau_s: float = 0.08) -> None:
-        self.tau_s = tau_s
-        self._omega: float | None = None
-        self._t: float | None = None
+    def __init__(self, window_s: float = 0.25) -> None:
+        self.window_s = window_s
+        self._tail_t = np.zeros(0)
+        self._tail_w = np.zeros(0)
         self._since: float | None = None
 
     def __call__(self, t_s: np.ndarray, omega_rad_s: np.ndarray) -> np.ndarray:
-        """Selection flags (0/1) for a run of samples, shape (n,)."""
-        from scipy.signal import lfilter
-
+        """Selection flags (0.0 or 1.0) for the next run of samples, shape (n,)."""
         t = np.asarray(t_s, dtype=float)
         w = np.asarray(omega_rad_s, dtype=float)
         if t.size == 0:
             return np.zeros(0)
-        dt = np.median(np.diff(t)) if t.size > 1 else 0.01
-        k = 1.0 - math.exp(-max(dt, 1e-4) / self.tau_s)
-        zi = [(1 - k) * (self._omega if self._omega is not None else w[0])]
-        smooth, _ = lfilter([k], [1, -(1 - k)], w, zi=zi)
-        prev_w = np.concatenate(([self._omega if self._omega is not None else smooth[0]],
-                                 smooth[:-1]))
-        prev_t = np.concatenate(([self._t if self._t is not None else t[0] - dt], t[:-1]))
-        omega_dot = (smooth - prev_w) / np.maximum(t - prev_t, 1e-6)
+        tt = np.concatenate((self._tail_t, t))
+        x = np.concatenate((self._tail_w, w))
+        dt = float(np.median(np.diff(tt))) if tt.size > 1 else 0.01
+        width = max(1, round(self.window_s / max(dt, 1e-4)))
+        csum = np.concatenate(([0.0], np.cumsum(x)))
+        i = np.arange(x.size)
+        lo = np.maximum(0, i - width + 1)
+        smooth = (csum[i + 1] - csum[lo]) / (i + 1 - lo)
+        k = self._tail_t.size
+        prev_s = np.concatenate((smooth[k - 1:k] if k else smooth[:1], smooth[k:-1]))
+        prev_t = np.concatenate((tt[k - 1:k] if k else t[:1] - dt, t[:-1]))
+        smooth = smooth[k:]
+        omega_dot = (smooth - prev_s) / np.maximum(t - prev_t, 1e-6)
         ok = (smooth > OMEGA_MIN_RAD_S) & (np.abs(omega_dot) < OMEGA_DOT_MAX_RAD_S2)
         # when did the qualifying stretch holding at each sample start?
         idx = np.arange(t.size)
@@ -233,8 +239,9 @@ class Selection:
         carried = self._since if self._since is not None else t[0]
         since = np.where(last_bad >= 0, t[np.minimum(last_bad + 1, t.size - 1)], carried)
         selected = ok & (t - since >= HOLD_S)
-        self._omega, self._t = float(smooth[-1]), float(t[-1])
         self._since = float(since[-1]) if ok[-1] else None
+        keep = max(width - 1, 1)
+        self._tail_t, self._tail_w = tt[-keep:], x[-keep:]
         return selected.astype(float)
 
 
@@ -339,6 +346,7 @@ class RerunSink(Listener):
         self._estimator_selects = False
         self._web: subprocess.Popen | None = None
         self._opened = False
+        self._viewer: subprocess.Popen | None = None
 
     # -- life cycle --
     def open(self) -> None:
@@ -371,7 +379,10 @@ class RerunSink(Listener):
             m.path.parent.mkdir(parents=True, exist_ok=True)
             rec.save(m.path, default_blueprint=bp)
         elif m.kind == "spawn":
-            rec.spawn(default_blueprint=bp)
+            if not self._spawn_viewer():
+                return
+            rec.connect_grpc(f"rerun+http://127.0.0.1:{DEFAULT_GRPC_PORT}/proxy",
+                             default_blueprint=bp)
         elif m.kind == "connect":
             rec.connect_grpc(m.url, default_blueprint=bp)
         else:
@@ -380,6 +391,42 @@ class RerunSink(Listener):
             self._start_web_viewer(m.port)
         self.rec = rec
         _log_styles(rec)
+
+    def _spawn_viewer(self, start_s: float = 10.0, settle_s: float = 1.0) -> bool:
+        """Start a native viewer (or use one already listening); False if none came up.
+
+        ``rr.spawn`` would stall about 11 s when the viewer cannot open a window;
+        here a viewer that exits is noticed within ``settle_s``.
+        """
+        url = f"rerun+http://127.0.0.1:{DEFAULT_GRPC_PORT}/proxy"
+        if _reachable(url):
+            return True
+        exe = Path(sys.executable).with_name("rerun")
+        exe = str(exe) if exe.exists() else shutil.which("rerun")
+        if exe is None:
+            self._disable("no Rerun viewer executable found; continuing without plots")
+            return False
+        proc = subprocess.Popen(
+            [exe, "--port", str(DEFAULT_GRPC_PORT), "--bind", "127.0.0.1",
+             "--expect-data-soon"],
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            start_new_session=True)  # the viewer outlives the run, as with rr.spawn
+        waiter = threading.Event()
+        deadline = time.monotonic() + start_s
+        while not _reachable(url, timeout_s=0.1):
+            if proc.poll() is not None or time.monotonic() > deadline:
+                break
+            waiter.wait(0.05)
+        else:
+            # it listens before it opens its window: give it a moment to fail
+            if not _exits_within(proc, settle_s):
+                self._viewer = proc
+                return True
+        if proc.poll() is None:
+            proc.terminate()
+        self._disable("the Rerun viewer could not start (no display?); "
+                      "continuing without plots (try --rerun save=FILE.rrd or serve)")
+        return False
 
     def _start_web_viewer(self, grpc_port: int) -> None:
         url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
@@ -476,6 +523,10 @@ class RerunSink(Listener):
         return 175.0
 
     def _send_rows(self) -> None:
+        if self._viewer is not None and self._viewer.poll() is not None:
+            self._viewer = None
+            self._disable("the Rerun viewer was closed; continuing without plots")
+            return
         rows, self._rows = self._rows, []
         self._last_send = rows[-1][1] if rows else self._last_send
         if not rows or self.rec is None:
@@ -524,6 +575,14 @@ class RerunSink(Listener):
             times = _times(np.array([self._last_t_device_s]), np.array([t_host_s]))
             self._guarded(lambda: _send(self.rec, "/events", times,
                                         rr.TextLog.columns(text=[text], level=[_level(level)])))
+
+
+def _exits_within(proc: subprocess.Popen, timeout_s: float) -> bool:
+    try:
+        proc.wait(timeout=timeout_s)
+        return True
+    except subprocess.TimeoutExpired:
+        return False
 
 
 def _reachable(url: str, timeout_s: float = 0.5) -> bool:

@@ -1,0 +1,157 @@
+"""The online α estimator as a listener: live α ± σ, power and energy (contract 3).
+
+It takes β, R and r from the unit's CALIBRATION message (or from overrides),
+feeds SAMPLE messages in small chunks to
+:class:`pedalcal.estimator.online.OnlineEstimator` (several updates per crank
+revolution), keeps the latest answer in ``.latest`` and emits it as an
+``Event(kind="estimate", level="debug")``; a flagged change of α also goes
+out as ``Event(kind="alpha_jump", level="warning")``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from pedalcal.protocol import Calibration, Message, Sample
+
+from ..dispatch import Event, Listener
+
+
+@dataclass(frozen=True)
+class LiveEstimate:
+    """What the monitor shows; ``sigma_deg`` is None while α is unknown."""
+
+    alpha_deg: float | None
+    sigma_deg: float | None
+    power_w: float
+    cadence_rpm: float
+    energy_j: float
+    mean_power_w: float
+    jump: bool
+    t_device_s: float
+
+
+class EstimatorSink(Listener):
+    """Listener running the online estimator.
+
+    Parameters
+    ----------
+    beta_deg, crank_length_mm, imu_offset_mm : float, optional
+        Override what the CALIBRATION message says.
+    params : RobustParams, optional
+    chunk_samples : int
+        Samples per update (10 at 100 Hz: ten updates a second, several per
+        crank revolution).
+    """
+
+    def __init__(self, beta_deg: float | None = None, crank_length_mm: float | None = None,
+                 imu_offset_mm: float | None = None, params: Any = None,
+                 chunk_samples: int = 10) -> None:
+        self._overrides = {"beta_deg": beta_deg, "crank_length_mm": crank_length_mm,
+                           "imu_offset_mm": imu_offset_mm}
+        self._params = params
+        self._chunk = max(1, int(chunk_samples))
+        self._rows: list[tuple] = []
+        self._t0_us: int | None = None
+        self._last_us: int | None = None
+        self._gateway: Any = None
+        self._estimator: Any = None  # built on first use: no numpy work in the constructor
+        self._calibration: Calibration | None = None
+        self.latest: LiveEstimate | None = None
+        self.updates = 0
+
+    # --- geometry ----------------------------------------------------------------------
+    def _geometry(self):
+        from pedalcal.estimator import Geometry
+
+        cal = self._calibration
+        base = {"beta_deg": cal.beta_deg if cal else 0.0,
+                "crank_length_mm": cal.crank_length_mm if cal and cal.crank_length_mm > 0
+                else 175.0,
+                "imu_offset_mm": cal.imu_offset_mm if cal else 0.0}
+        base.update({k: v for k, v in self._overrides.items() if v is not None})
+        return Geometry(**base)
+
+    def _ensure(self):
+        if self._estimator is None:
+            from pedalcal.estimator import OnlineEstimator
+
+            self._estimator = OnlineEstimator(self._geometry(), self._params)
+        return self._estimator
+
+    # --- Listener ----------------------------------------------------------------------
+    def on_start(self, gateway: Any) -> None:
+        self._gateway = gateway
+        cal = getattr(gateway, "calibration", None)
+        if isinstance(cal, Calibration):
+            self._set_calibration(cal)
+
+    def _set_calibration(self, cal: Calibration) -> None:
+        self._calibration = cal
+        if self._estimator is not None:
+            self._estimator.set_geometry(self._geometry())
+
+    def on_message(self, message: Message, t_host_s: float) -> None:
+        if isinstance(message, Calibration):
+            self._set_calibration(message)
+            return
+        if not isinstance(message, Sample):
+            return
+        t_us = message.t_device_us if message.t_device_us is not None else message.t_us
+        if self._last_us is not None and t_us < self._last_us:
+            # the unit restarted (its clock went back): keep counting from where we were
+            self._t0_us -= self._last_us + 10_000 - t_us
+        if self._t0_us is None:
+            self._t0_us = t_us
+        self._last_us = t_us
+        self._rows.append((t_us - self._t0_us, message.seq, message.fb1_gf, message.fb2_gf,
+                           message.ax_mg, message.ay_mg, message.az_mg, message.wx_mdps,
+                           message.wy_mdps, message.wz_mdps, message.flags))
+        if len(self._rows) >= self._chunk:
+            self._flush()
+
+    def stop(self) -> None:
+        if self._rows:
+            self._flush(emit=False)
+
+    # --- work --------------------------------------------------------------------------
+    def _flush(self, emit: bool = True) -> None:
+        import numpy as np
+
+        from pedalcal.protocol import TABLE_DTYPE
+
+        raw = np.array(self._rows, dtype=float)
+        self._rows = []
+        chunk = np.zeros(len(raw), dtype=TABLE_DTYPE)
+        chunk["t_s"] = raw[:, 0] * 1e-6
+        chunk["seq"] = raw[:, 1].astype(np.uint16)
+        for j, name in enumerate(("fb1_kgf", "fb2_kgf", "ax_g", "ay_g", "az_g", "wx_dps",
+                                  "wy_dps", "wz_dps"), start=2):
+            chunk[name] = raw[:, j] * 1e-3
+        chunk["flags"] = raw[:, 10].astype(np.uint8)
+        est = self._ensure().update(chunk)
+        self.updates += 1
+        latest = LiveEstimate(est.alpha_deg, est.sigma_deg, est.power_w, est.cadence_rpm,
+                              est.energy_j, est.mean_power_w, est.jump, est.t_device_s)
+        self.latest = latest
+        if not emit or self._gateway is None:
+            return
+        dispatcher = getattr(self._gateway, "dispatcher", None)
+        if dispatcher is None:
+            return
+        now = time.time()
+        dispatcher.event(Event("estimate", _text(latest), now, level="debug",
+                               data=asdict(latest)))
+        if est.jump:
+            dispatcher.event(Event(
+                "alpha_jump", f"installation angle changed: now α = {est.alpha_deg:.2f}°",
+                now, level="warning", data=asdict(latest)))
+
+
+def _text(e: LiveEstimate) -> str:
+    if e.alpha_deg is None:
+        return f"α unknown yet, {e.cadence_rpm:.0f} rpm"
+    sig = f" ± {e.sigma_deg:.2f}" if e.sigma_deg is not None else ""
+    return f"α = {e.alpha_deg:.2f}{sig}°, {e.power_w:.0f} W, {e.cadence_rpm:.0f} rpm"

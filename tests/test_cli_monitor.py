@@ -1,0 +1,131 @@
+"""`pedalcal monitor` and `pedalcal demo` end to end on the fake meter's pseudo-terminal."""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from pedalcal.gateway.cli import main
+from pedalcal.protocol import decode_capture
+from pedalcal.replay.meter import FakeMeter
+from pedalcal.replay.physics import UnitParams
+from pedalcal.replay.profiles import synthetic_profile
+from pedalcal.replay.pty import PtyServer
+
+KEYS = {"frames", "errors", "lost_samples", "duration_s", "alpha_deg", "sigma_deg",
+        "mean_power_w"}
+
+
+def run(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    out = capsys.readouterr()
+    code = exc.value.code
+    return (0 if code is None else code), out.out, out.err
+
+
+@pytest.fixture
+def server():
+    meter = FakeMeter(UnitParams(), synthetic_profile([("steady", 300.0, 90.0, 200.0)],
+                                                      seed=3, jitter=False), seed=3)
+    s = PtyServer(meter)
+    s.start()
+    yield s
+    s.stop()
+
+
+def test_monitor_json_and_capture(server, tmp_path, capsys):
+    cap = tmp_path / "ride.bin"
+    code, out, err = run(["monitor", server.path, "--duration", "2", "--json",
+                          "--capture", str(cap)], capsys)
+    assert code == 0, err
+    data = json.loads(out)  # stdout is one JSON object and nothing else
+    assert set(data) == KEYS
+    assert 2.0 <= data["duration_s"] < 3.0
+    assert 150 <= data["frames"]["sample"] <= 260
+    assert data["frames"]["info"] >= 1 and data["frames"]["calibration"] >= 1
+    assert data["errors"] == {} and data["lost_samples"] == 0
+    assert data["mean_power_w"] == pytest.approx(200, rel=0.1)
+    for key in ("alpha_deg", "sigma_deg"):
+        assert data[key] is None or isinstance(data[key], float)
+    # the capture holds exactly the bytes that were decoded
+    assert decode_capture(cap.read_bytes()).stats.frames == data["frames"]
+
+
+def test_monitor_mcap_records_what_was_decoded(server, tmp_path, capsys):
+    from pedalcal.gateway.inputs import read_recording
+
+    log = tmp_path / "ride.mcap"
+    code, out, err = run(["monitor", server.path, "--duration", "1.5", "--json",
+                          "--mcap", str(log)], capsys)
+    assert code == 0, err
+    data = json.loads(out)
+    rec = read_recording(log)
+    assert len(rec.table) == data["frames"]["sample"]
+    assert rec.info is not None and rec.info.serial == 0x00ABCDEF
+
+
+def test_human_summary(server, capsys):
+    code, out, err = run(["monitor", server.path, "--duration", "1"], capsys)
+    assert code == 0, err
+    assert "pedalcal monitor summary" in out and "lost samples" in out
+    assert "connected" in err  # without a terminal, events are lines on stderr
+
+
+def test_demo_runs(capsys):
+    code, out, err = run(["demo", "--duration", "1.5", "--json"], capsys)
+    assert code == 0, err
+    data = json.loads(out)
+    assert set(data) == KEYS and data["frames"]["sample"] > 100
+
+
+def _read_line(stream, needle, timeout_s):
+    """Lines of ``stream`` until one contains ``needle`` (select-based, with a deadline)."""
+    seen = []
+    deadline = time.monotonic() + timeout_s
+    buf = b""
+    fd = stream.fileno()
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([fd], [], [], deadline - time.monotonic())
+        if not ready:
+            break
+        chunk = os.read(fd, 4096)
+        if not chunk:
+            break
+        buf += chunk
+        *lines, buf = buf.split(b"\n")
+        seen += [x.decode() for x in lines]
+        if any(needle in x for x in seen):
+            return seen
+    raise AssertionError(f"no {needle!r} in {seen}")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_stops_cleanly_and_completes_the_capture(server, tmp_path, sig):
+    cap = tmp_path / "ride.bin"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pedalcal.gateway.cli", "monitor", server.path, "--json",
+         "--capture", str(cap), "--duration", "60"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path)
+    try:
+        # samples are flowing; they sit in the capture's buffer (flushed once a second)
+        _read_line(proc.stderr, "streaming", 20)
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=15)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    data = json.loads(out)
+    assert data["duration_s"] < 30  # it stopped on the signal, not at --duration
+    cap_frames = decode_capture(cap.read_bytes()).stats.frames
+    assert cap_frames == data["frames"]  # every byte read was written out
+    assert cap_frames["sample"] >= 1
