@@ -9,7 +9,9 @@ When the other end goes away pyserial raises ``SerialException`` from
 
 from __future__ import annotations
 
+import os
 import re
+import select
 import threading
 
 from .errors import LinkError
@@ -42,6 +44,7 @@ class SerialLink:
         self.read_timeout_s = read_timeout_s
         self._port = None
         self._inexact = False  # in_waiting is only 0/1 (socket://)
+        self._fd: int | None = None  # POSIX tty: read it directly
         self._lock = threading.Lock()  # open/close/write; reads run unlocked in one thread
 
     @property
@@ -69,6 +72,8 @@ class SerialLink:
                 )
                 port.open()
                 self._inexact = type(port).__module__.endswith("protocol_socket")
+                fd = getattr(port, "fd", None)
+                self._fd = fd if isinstance(fd, int) and os.name == "posix" else None
             except (serial.SerialException, OSError, ValueError) as exc:
                 raise LinkError(f"cannot open {self.url}: {_reason(exc)}") from None
             self._port = port
@@ -77,6 +82,7 @@ class SerialLink:
         """Close the port; safe to call when already closed or broken."""
         with self._lock:
             port, self._port = self._port, None
+            self._fd = None
             if port is not None:
                 try:
                     port.close()
@@ -98,6 +104,21 @@ class SerialLink:
         port = self._port
         if port is None:
             raise LinkLost(f"{self.url} is not open")
+        fd = self._fd
+        if fd is not None:
+            # a POSIX tty: one select and one read of whatever the burst holds (pyserial's
+            # own read() selects again for every call)
+            try:
+                ready, _, _ = select.select([fd], [], [], self.read_timeout_s)
+                if not ready:
+                    return b""
+                data = os.read(fd, 65536)
+            except (OSError, ValueError) as exc:
+                raise LinkLost(f"lost {self.url}: {_reason(exc)}") from None
+            if not data:
+                raise LinkLost(f"lost {self.url}: the device reports data but returns none "
+                               "(disconnected?)")
+            return data
         try:
             waiting = port.in_waiting
             data = port.read(waiting or 1)

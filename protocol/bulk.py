@@ -141,7 +141,7 @@ def decode_capture(data: bytes) -> Capture:
     stats = DecoderStats(bytes_in=len(data))
     buf = np.frombuffer(data, dtype=np.uint8)
     zeros = np.flatnonzero(buf == 0)
-    starts = np.concatenate(([0], zeros[:-1] + 1)).astype(np.int64)
+    starts = np.concatenate(([0], zeros[:-1] + 1)).astype(np.int64)[: zeros.size]
     lengths = zeros - starts
     # candidate samples: 40 encoded bytes whose 3rd decoded byte... checked below
     cand = np.flatnonzero(lengths == _SAMPLE_ENCODED)
