@@ -97,21 +97,27 @@ def test_default_path_in_user_data_dir(monkeypatch, tmp_path):
 N_PER_WRITER = 150
 
 
-def _writer(path: str, writer: int, go) -> None:
-    go.wait(10)
+def _writer(path: str, writer: int, counts, cond) -> None:
     db = UnitDB(path, timeout_s=30)
+    mine, other = counts[writer - 1], counts[2 - writer]
     for i in range(N_PER_WRITER):
+        if i % 50 == 0:  # wait for the other bench here and there, so that they overlap
+            with cond:
+                cond.wait_for(lambda i=i: other.value >= i, 10)
         db.add(_record(serial=writer, station=f"bench-{writer}", note=str(i)))
+        with cond:
+            mine.value += 1
+            cond.notify_all()
 
 
 def test_two_writer_processes_lose_nothing(tmp_path):
     path = str(tmp_path / "shared.sqlite3")
     ctx = multiprocessing.get_context("fork")
-    go = ctx.Event()
-    procs = [ctx.Process(target=_writer, args=(path, w, go)) for w in (1, 2)]
+    counts = [ctx.Value("i", 0), ctx.Value("i", 0)]
+    cond = ctx.Condition()
+    procs = [ctx.Process(target=_writer, args=(path, w, counts, cond)) for w in (1, 2)]
     for p in procs:
         p.start()
-    go.set()  # both start together, so their transactions interleave
     for p in procs:
         p.join(60)
         assert p.exitcode == 0
@@ -120,7 +126,7 @@ def test_two_writer_processes_lose_nothing(tmp_path):
     for w in (1, 2):
         notes = sorted(int(r.note) for r in recs if r.serial == w)
         assert notes == list(range(N_PER_WRITER))
-    # the writers really overlapped in time (else the test proves nothing)
+    # the writers really took turns (else the test proves nothing)
     order = [r.serial for r in sorted(recs, key=lambda r: r.id)]
     switches = sum(1 for a, b in zip(order, order[1:], strict=False) if a != b)
     assert switches > 1

@@ -184,3 +184,17 @@ def test_bulk_decoder_on_tiny_and_empty_inputs():
         assert len(cap.samples) == 0
     assert decode_capture(b"\x01" * 500).stats.errors == {"oversize": 1}
     assert len(decode_capture(encode(GOOD[0])).samples) == 1
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.one_of(st.sampled_from(range(len(GOOD))), st.binary(min_size=1, max_size=90)),
+                max_size=40))
+def test_bulk_and_stream_decoders_agree_on_any_mix(parts):
+    wire = b"".join(encode(GOOD[p]) if isinstance(p, int) else p for p in parts)
+    dec = StreamDecoder()
+    streamed = dec.feed(wire)
+    cap = decode_capture(wire)
+    assert [int(s) for s in cap.samples["seq"]] == [m.seq for m in streamed
+                                                    if isinstance(m, Sample)]
+    assert [m for _, m in cap.messages] == [m for m in streamed if not isinstance(m, Sample)]
+    assert cap.stats.errors == dec.stats.errors

@@ -221,7 +221,7 @@ class Selection:
             return np.zeros(0)
         tt = np.concatenate((self._tail_t, t))
         x = np.concatenate((self._tail_w, w))
-        dt = float(np.median(np.diff(tt))) if tt.size > 1 else 0.01
+        dt = float(np.median(np.diff(tt[:1001]))) if tt.size > 1 else 0.01
         width = max(1, round(self.window_s / max(dt, 1e-4)))
         csum = np.concatenate(([0.0], np.cumsum(x)))
         i = np.arange(x.size)
