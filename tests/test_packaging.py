@@ -57,3 +57,23 @@ def test_console_script_points_at_the_cli():
     target = project["scripts"]["pedalcal"]
     module, func = target.split(":")
     assert callable(getattr(importlib.import_module(module), func))
+
+
+def test_a_built_wheel_holds_every_subpackage_and_the_ride_data(tmp_path):
+    # build exactly what `pip install .` would install (no isolation: the test extra
+    # brings setuptools), then look inside
+    import subprocess
+    import zipfile
+
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
+         "-w", str(tmp_path), str(ROOT)],
+        check=True, capture_output=True, timeout=120,
+    )
+    (wheel,) = tmp_path.glob("pedalcal-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for pkg in subpackages_on_disk():
+        assert pkg.replace(".", "/") + "/__init__.py" in names, f"{pkg} missing from the wheel"
+    rides = {n for n in names if n.startswith("pedalcal/replay/data/rides/")}
+    assert {Path(n).name for n in rides} >= {p.name for p in
+                                            (ROOT / "replay/data/rides").glob("*.csv")}
