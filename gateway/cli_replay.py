@@ -147,7 +147,9 @@ def _convert(src_path: Path, out: Path, src: str, dst: str) -> None:
         meta["timing"] = "recorded"
         write_mcap(raw.data, np.cumsum(raw.lengths), raw.log_time_ns, out, meta)
         return
-    from pedalcal.replay.player import encode_table, nominal_playback
+    from pedalcal.replay.player import encode_table
+
+    from .sinks.mcap import capture_to_mcap
 
     if src == ".csv":
         data = encode_table(read_csv(src_path).table)
@@ -155,11 +157,5 @@ def _convert(src_path: Path, out: Path, src: str, dst: str) -> None:
         data = src_path.read_bytes()
     if not data:
         raise InputError(f"{src_path}: nothing to convert")
-    pb = nominal_playback(data)
-    ends, t = pb.ends, pb.t_s
-    if ends.size > 10:  # one raw message per 10 samples is plenty without real timing
-        keep = np.append(np.arange(9, ends.size - 1, 10), ends.size - 1)
-        ends, t = ends[keep], t[keep]
-    t0 = src_path.stat().st_mtime - pb.duration_s  # when the capture started, about
-    meta["timing"] = "nominal"
-    write_mcap(data, ends, np.round((t0 + t) * 1e9).astype(np.int64), out, meta)
+    # the capture ended, about, when its file was last written
+    capture_to_mcap(data, out, meta, end_s=src_path.stat().st_mtime)

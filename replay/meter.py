@@ -58,7 +58,7 @@ from .physics import (
     samples_before,
     to_samples,
 )
-from .profiles import RideProfile
+from .profiles import RideProfile, synthetic_profile
 
 ZERO_AVERAGE_S = 2.0
 #: the unit calls itself still below these (gyro any axis, °/s; accel magnitude spread, G)
@@ -110,7 +110,7 @@ class FakeMeter:
         The unit's true geometry and sensor errors.
     source : RideSource, RideProfile, StaticScenario or None
         What happens at the crank (a profile is wrapped in a RideSource; None
-        is a hung-mass scenario with 5 kg, still).
+        is an hour at a steady 90 rpm and 250 W).
     flash_path : str or Path, optional
         Fake flash: read at boot when it exists, written on every change.
     seed : int
@@ -136,7 +136,8 @@ class FakeMeter:
                  reject_writes: AckResult | int | None = None) -> None:
         self.unit = unit or UnitParams()
         if source is None:
-            source = StaticScenario(5.0, "still")
+            source = RideSource(synthetic_profile([("steady", 3600.0, 90.0, 250.0)], seed=seed),
+                                seed=seed)
         elif isinstance(source, RideProfile):
             source = RideSource(source, seed=seed)
         self.source = source

@@ -796,6 +796,8 @@ def simulate_static(unit: UnitParams, mass_kg: float, scenario="standard", seed:
         Zero offsets the firmware subtracts.
     """
     if isinstance(scenario, StaticScenario):
+        if not math.isclose(scenario.mass_kg, mass_kg):
+            raise UsageError(f"mass {mass_kg} kg but the scenario hangs {scenario.mass_kg} kg")
         source = scenario
     else:
         source = StaticScenario(mass_kg, scenario)

@@ -36,21 +36,21 @@ from pedalcal.protocol import (
     calibration_from_units,
     encode,
 )
+from pedalcal.protocol.antplus import PowerOnlyPage
 
 RERUN = Path(sys.executable).with_name("rerun")
 
 
 @dataclasses.dataclass(frozen=True)
-class PowerPage:
-    """Stands for an ANT page class of protocol/antplus.py (routed by module name)."""
+class KeyedMessage:
+    """An ANT message that carries a network key: the key must never be recorded."""
 
-    event_count: int
-    cadence_rpm: int
-    power_w: int
+    network: int
+    network_key: bytes
     raw: bytes = b""
 
 
-PowerPage.__module__ = "pedalcal.protocol.antplus"
+KeyedMessage.__module__ = "pedalcal.protocol.ant"
 
 
 def link_bytes(n_samples: int, seed: int = 0) -> bytes:
@@ -116,7 +116,8 @@ def recorded(tmp_path_factory):
     sink = McapSink(path, {"port": "/dev/ttyUSB0", "baud": 115200, "ant_network_key": "B9A5",
                            "options": {"netKey": "x", "alpha_deg": 65.0}})
     feed(sink, chunks, EVENTS)
-    sink.on_message(PowerPage(7, 90, 250), 1_700_000_103.0)
+    sink.on_message(PowerOnlyPage(7, 40, True, 90, 1234, 250), 1_700_000_103.0)
+    sink.on_message(KeyedMessage(0, bytes.fromhex("B9A521FBBD72C345")), 1_700_000_104.0)
     sink.stop()
     return path, data, chunks
 
@@ -145,7 +146,7 @@ def test_every_decoded_topic_has_a_json_schema_and_parses(recorded):
     topics = {ch.topic: ch for ch in summary.channels.values()}
     expected = {RAW_TOPIC, SAMPLES_TOPIC, "/device/info", "/device/calibration",
                 "/device/status", "/device/log", "/device/ack", "/device/unknown",
-                "/estimator", "/procedure", "/events", "/ant/power_page"}
+                "/estimator", "/procedure", "/events", "/ant/power_only", "/ant/keyed_message"}
     assert set(topics) == expected
     for topic, ch in topics.items():
         if topic == RAW_TOPIC:
@@ -172,8 +173,10 @@ def test_every_decoded_topic_has_a_json_schema_and_parses(recorded):
     assert by_topic["/estimator"][0]["data"]["power_w"] is None
     assert by_topic["/procedure"][0]["data"]["alpha_true_deg"] == 65.19
     assert by_topic["/events"][0]["kind"] == "disconnected"
-    assert by_topic["/ant/power_page"][0] == {"event_count": 7, "cadence_rpm": 90,
-                                               "power_w": 250}
+    assert by_topic["/ant/power_only"][0] == {
+        "event_count": 7, "pedal_power_pct": 40, "pedal_right": True, "cadence_rpm": 90,
+        "accumulated_power_w": 1234, "instantaneous_power_w": 250}
+    assert by_topic["/ant/keyed_message"][0] == {"network": 0}
 
 
 def test_sample_blocks_hold_every_sample_in_engineering_units(recorded):
@@ -200,8 +203,14 @@ def test_metadata_names_the_unit_and_version_but_no_key(recorded):
     assert meta["pedalcal"]["port"] == "/dev/ttyUSB0" and meta["pedalcal"]["baud"] == "115200"
     assert meta["pedalcal"]["version"]
     assert json.loads(meta["pedalcal"]["options"]) == {"alpha_deg": 65.0}
-    text = path.read_bytes()
-    assert b"B9A5" not in text and b"network_key" not in text and b"netKey" not in text
+    summary, msgs, _ = read_all(path)
+    # everything decompressed: metadata, schemas and every message body
+    texts = [path.read_bytes()] + [s.data for s in summary.schemas.values()]
+    texts += [m.data for _, _, m in msgs]
+    for text in texts:
+        low = text.lower()
+        assert b"b9a5" not in low and b"network_key" not in low and b"netkey" not in low
+        assert bytes.fromhex("B9A521FBBD72C345") not in text
 
 
 def test_chunks_are_zstd(recorded):
@@ -228,7 +237,7 @@ def test_rerun_mcap_check_passes(recorded):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     rows = [line.split() for line in proc.stdout.splitlines() if line.startswith(("ok", "warn",
                                                                                "error"))]
-    assert len(rows) == 12 and all(r[0] == "ok" for r in rows), proc.stdout
+    assert len(rows) == 13 and all(r[0] == "ok" for r in rows), proc.stdout
 
 
 @pytest.mark.parametrize("cut", [0.31, 0.62, 0.97])

@@ -373,9 +373,15 @@ class McapSink(Listener):
         name = getattr(cls, "NAME", None)
         name = name if isinstance(name, str) and name != "message" else _snake(cls.__name__)
         group = "ant" if "ant" in cls.__module__.rsplit(".", 1)[-1] else "device"
+        if group == "ant" and name.startswith("ant_"):
+            name = name[4:]
         if dataclasses.is_dataclass(msg):
-            body = {k: _jsonable(v) for k, v in dataclasses.asdict(msg).items() if k != "raw"}
+            # never a network key, whatever message carries one
+            body = {k: _jsonable(v) for k, v in dataclasses.asdict(msg).items()
+                    if k != "raw" and "key" not in k.lower()}
             schema = _dataclass_schema(cls)
+            schema["properties"] = {k: v for k, v in schema["properties"].items()
+                                    if "key" not in k.lower()}
         else:
             body = {"repr": repr(msg)}
             schema = {"title": cls.__name__, "type": "object",
@@ -797,3 +803,37 @@ def write_mcap(data: bytes, ends: np.ndarray, log_time_ns: np.ndarray, path: str
     finally:
         sink.stop()
     return sink
+
+
+def capture_to_mcap(data: bytes, path: str | Path, metadata: dict[str, Any] | None = None,
+                    start_s: float | None = None, end_s: float | None = None,
+                    samples_per_chunk: int = 10) -> McapSink:
+    """Write a raw capture (a ``.bin``'s bytes) as an MCAP recording, at nominal timing.
+
+    A capture has no host times: raw chunks of ``samples_per_chunk`` SAMPLE
+    frames get log times at the unit's sample rate (INFO's, else 100 Hz)
+    from ``start_s`` (or ending at ``end_s``; default: ending now). For
+    ``simulate --out X.mcap`` and ``convert X.bin X.mcap``.
+
+    Parameters
+    ----------
+    data : bytes
+    path : str or Path
+    metadata : dict, optional
+        Added to the ``pedalcal`` record, with ``timing = nominal``.
+    start_s, end_s : float, optional
+        Host time of the first or the last sample, seconds since the epoch.
+    """
+    from pedalcal.replay.player import nominal_playback
+
+    pb = nominal_playback(data)
+    ends, t = pb.ends, pb.t_s
+    if ends.size > samples_per_chunk:
+        keep = np.append(np.arange(samples_per_chunk - 1, ends.size - 1, samples_per_chunk),
+                         ends.size - 1)
+        ends, t = ends[keep], t[keep]
+    if start_s is None:
+        start_s = (time.time() if end_s is None else float(end_s)) - pb.duration_s
+    meta = dict(metadata or {})
+    meta["timing"] = "nominal"
+    return write_mcap(data, ends, np.round((start_s + t) * 1e9).astype(np.int64), path, meta)
