@@ -146,6 +146,15 @@ def main() -> None:
         rows.append(["read .mcap (read_mcap, raw topic)", label, f"{t_mcap:.2f} s",
                      f"{t_mcap / t_bin:.2f} × .bin (limit 2)"])
 
+        from pedalcal.gateway.sinks.mcap import capture_to_mcap
+
+        conv = tmp / "converted.mcap"
+        t0 = time.perf_counter()
+        capture_to_mcap(data, conv, {"command": "bench"})
+        t_conv = time.perf_counter() - t0
+        rows.append(["convert .bin → .mcap (capture_to_mcap)", label, f"{t_conv:.1f} s",
+                     f"{conv.stat().st_size / 1e6:.0f} MB"])
+
         rrd = tmp / "bulk.rrd"
         t0 = time.perf_counter()
         log_recording_to_rerun(rec.table, f"save={rrd}", alpha_deg=65.19)

@@ -19,7 +19,7 @@ same revolutions.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -50,6 +50,7 @@ class RevCarry:
     sums: tuple[float, ...] = (0.0,) * _N_SUMS
     t_start_s: float = float("nan")
     n_samples: int = 0
+    pending: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))  # last raw samples
 
 
 def _moments(w, wdot, om2, ax, ay, ph, wxy2):
@@ -143,31 +144,52 @@ def revolutions(t_s: np.ndarray, omega_rad_s: np.ndarray, ax_g: np.ndarray, ay_g
     carry : RevCarry
     """
     carry = carry or RevCarry()
-    t = np.asarray(t_s, dtype=float)
-    n = t.size
-    if n == 0:
+    n_in = len(t_s)
+    if n_in == 0:
         return np.zeros(0, REV_DTYPE), carry
-    om = np.asarray(omega_rad_s, dtype=float)
-    ok = np.asarray(ok, dtype=bool)
-    prev_t = np.concatenate(([carry.last_t_s], t[:-1]))
-    prev_om = np.concatenate(([carry.last_omega], om[:-1]))
-    prev_ok = np.concatenate(([carry.last_ok], ok[:-1]))
+    wxy2_in = np.zeros(n_in) if wxy2_dps2 is None else np.asarray(wxy2_dps2, dtype=float)
+    raw = np.column_stack([np.asarray(t_s, float), np.asarray(omega_rad_s, float),
+                           np.asarray(ax_g, float), np.asarray(ay_g, float),
+                           np.asarray(ok, bool).astype(float), wxy2_in])
+    # one sample of look-ahead: the last sample waits in ``pending`` for its successor
+    held = carry.pending
+    x = np.vstack((held, raw)) if held.size else raw
+    s0 = held.shape[0] - 1 if held.size else 0
+    s1 = x.shape[0] - 1
+    pending = x[-3:].copy()
+    if s1 <= s0:
+        return np.zeros(0, REV_DTYPE), replace(carry, pending=pending)
+    xt, xom, xax, xay, xok, xw2 = x.T
+    xok = xok > 0.5
     with np.errstate(invalid="ignore"):
-        dt = t - prev_t
-        cont = ok & prev_ok & (dt > 0) & (dt <= gap_s)
-    # each interval (t_{i-1}, t_i] is taken at its middle (trapezoid rule), so that
-    # ω², ω̇ and a refer to the same instant: w = ω_mid·Δt and w·ω̇ = Δ(ω²)/2,
-    # which telescopes (ω·Δω would bias the mean ω̇ by Σ(Δω)²/2)
-    om_mid = 0.5 * (om + prev_om)
-    w = np.where(cont, om_mid * np.where(cont, dt, 0.0), 0.0)
-    cont &= w < np.pi  # absurd steps break too
-    w = np.where(cont, w, 0.0)
+        xdt = np.diff(xt, prepend=np.nan)
+        xcont = xok & np.concatenate(([False], xok[:-1])) & (xdt > 0) & (xdt <= gap_s)
+    xom_mid = 0.5 * (xom + np.concatenate(([0.0], xom[:-1])))
+    xcont &= np.where(xcont, xom_mid * np.where(xcont, xdt, 0.0), 0.0) < np.pi  # absurd steps
+    j = np.arange(s0, s1)
+    jm1 = np.maximum(j - 1, 0)
+    jm2 = np.maximum(j - 2, 0)
+    t, om, ok, cont = xt[j], xom[j], xok[j], xcont[j]
+    n = t.size
+    prev_om = xom[jm1]
+    # each interval (t_{i-1}, t_i] is taken at its middle: w = ω_mid·Δt, and
+    # w·ω̇ = Δ(ω²)/2, which telescopes (ω·Δω would bias the mean ω̇ by Σ(Δω)²/2).
+    # Δω/Δt sees a component at frequency f with gain sinc(x), x = πfΔt; the
+    # values a and ω² get the 4-point average with the same gain to O(x⁴)
+    # (the crank-speed ripple at 2× cadence would otherwise bias ω̇ by ~0.003°).
+    w = np.where(cont, xom_mid[j] * np.where(cont, xdt[j], 0.0), 0.0)
     wdot = np.where(cont, 0.5 * (om * om - prev_om * prev_om), 0.0)
-    ax = np.asarray(ax_g, dtype=float)
-    ay = np.asarray(ay_g, dtype=float)
-    ax_mid = 0.5 * (ax + np.concatenate(([carry.last_a.real], ax[:-1])))
-    ay_mid = 0.5 * (ay + np.concatenate(([carry.last_a.imag], ay[:-1])))
-    om2_mid = 0.5 * (om * om + prev_om * prev_om)
+    wide = cont & xcont[jm1] & xcont[j + 1]
+
+    def value(v):
+        trap = 0.5 * (v[j] + v[jm1])
+        return np.where(wide, (13.0 / 12.0) * trap - (v[j + 1] + v[jm2]) / 24.0, trap)
+
+    ax_mid = value(xax)
+    ay_mid = value(xay)
+    om2_mid = value(xom * xom)
+    wxy2 = xw2[j]
+    ax, ay = xax[j], xay[j]
 
     cont0 = bool(cont[0])
     # segment 0 continues the carry's revolution when cont[0]
@@ -189,7 +211,6 @@ def revolutions(t_s: np.ndarray, omega_rad_s: np.ndarray, ax_g: np.ndarray, ay_g
     gbase = np.concatenate(([0], np.cumsum(n_bins)[:-1]))
     gid = gbase[seg] + k
 
-    wxy2 = np.zeros(n) if wxy2_dps2 is None else np.asarray(wxy2_dps2, dtype=float)
     # only samples inside a revolution carry weight; the others add nothing
     live = np.flatnonzero(cont)
     mom = _moments(w[live], wdot[live], om2_mid[live], ax_mid[live], ay_mid[live], ph[live],
@@ -251,4 +272,4 @@ def revolutions(t_s: np.ndarray, omega_rad_s: np.ndarray, ax_g: np.ndarray, ay_g
                            float(t_first[last]), int(counts[last]))
     else:
         new = RevCarry(float(t[-1]), float(om[-1]), complex(ax[-1], ay[-1]), False)
-    return rows, new
+    return rows, replace(new, pending=pending)

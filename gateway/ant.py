@@ -262,6 +262,7 @@ class AntGateway:
         self._running = False
         self._hellos = 0
         self._hello_t_s = 0.0
+        self._stray_tx = 0  # TX results of the reader's own hello bursts, still to come
 
     # -- life cycle ------------------------------------------------------------------
 
@@ -378,6 +379,7 @@ class AntGateway:
     def _command(self, msg_id: int, data: bytes, name: str, channel: int | None = None) -> int:
         """Write one bring-up command and wait for its channel response; returns the code."""
         ch = self.channel if channel is None else channel
+        log.debug("ANT bring-up: %s", name)  # the name only: one of these carries the key
         mark = self._mark()
         self._write(data)
         resp = self._wait_inbox(
@@ -595,6 +597,10 @@ class AntGateway:
                 self._page(msg, t_host_s)
             return
         if isinstance(msg, ant.ChannelEvent) and msg.is_rf_event:
+            if self._stray_tx and msg.code in (ant.EventCode.TRANSFER_TX_COMPLETED,
+                                               ant.EventCode.TRANSFER_TX_FAILED):
+                self._stray_tx -= 1
+                return
             self._rf_event(msg, t_host_s)
         elif isinstance(msg, ant.ChannelEvent) and msg.message_id == ant.MessageId.OPEN_CHANNEL:
             if self._reopening and msg.code == ant.EventCode.NO_ERROR:
@@ -634,12 +640,19 @@ class AntGateway:
         and again a second later while nothing came back (at most 5 times)."""
         if self._hellos >= 5 or t_host_s - self._hello_t_s < 1.0:
             return
-        self._hellos += 1
-        self._hello_t_s = t_host_s
-        data = encode(GetInfo(self.commands.next_seq())) + encode(
-            GetCalibration(self.commands.next_seq()))
-        for packet in ant.burst_packets(self.channel, data):
-            self._write(packet.encode())
+        if not self._send_lock.acquire(blocking=False):
+            return  # a caller's transfer is on the air: its packets must not interleave
+        try:
+            self._hellos += 1
+            self._hello_t_s = t_host_s
+            data = encode(GetInfo(self.commands.next_seq())) + encode(
+                GetCalibration(self.commands.next_seq()))
+            for packet in ant.burst_packets(self.channel, data):
+                self._write(packet.encode())
+            # transfers complete in order: the next TX result is this one's, not a caller's
+            self._stray_tx += 1
+        finally:
+            self._send_lock.release()
 
     def _paired(self, number: int, transmission_type: int | None) -> None:
         self.paired_device = self.sensor_number = number

@@ -237,12 +237,40 @@ class PowerSensor:
             number = INTERLEAVE[self._n % len(INTERLEAVE)]
         return self.page(number)
 
+    # α and β live in the unit's flash: the stick points these at its device-link side
+    def get_angle(self, param: int) -> int:
+        """α (``PARAM_ALPHA``) or β in 0.0001°."""
+        return self.alpha_100udeg if param == ap.PARAM_ALPHA else self.beta_100udeg
+
+    def set_angle(self, param: int, value_100udeg: int) -> bool:
+        """Store α or β; False when the unit would not."""
+        if param == ap.PARAM_ALPHA:
+            self.alpha_100udeg = value_100udeg
+        else:
+            self.beta_100udeg = value_100udeg
+        return True
+
+    def start_zero(self) -> bool:
+        """Hand a manual zero to the unit; False: answer it here (0xAC, or 0xAF when refused
+        or pedalling)."""
+        return False
+
+    def zero_done(self, ok: bool, value: int) -> None:
+        """The unit finished a manual zero handed to it."""
+        self.queue.append(ap.CalibrationResponse(ok, None, max(-32768, min(32767, value)))
+                          .encode())
+
+    def set_crank_length(self, crank_length_mm: float) -> bool:
+        """Store the crank length; False when the unit would not."""
+        return True
+
     def handle(self, page: bytes) -> None:
         """A page from the display (acknowledged): queue the answer."""
         p = ap.decode_page(page)
         if isinstance(p, ap.ManualZeroRequest):
-            ok = not self.cfg.refuse_zero and self.cadence_rpm == 0
-            self.queue.append(ap.CalibrationResponse(ok, None, self.cfg.zero_value).encode())
+            if not self.start_zero():
+                ok = not self.cfg.refuse_zero and self.cadence_rpm == 0
+                self.queue.append(ap.CalibrationResponse(ok, None, self.cfg.zero_value).encode())
         elif isinstance(p, ap.CustomCalibrationPage) and p.calibration_id in (
                 ap.CAL_CUSTOM_REQUEST, ap.CAL_CUSTOM_UPDATE):
             known = p.param in (ap.PARAM_ALPHA, ap.PARAM_BETA)
@@ -250,18 +278,17 @@ class PowerSensor:
             if p.calibration_id == ap.CAL_CUSTOM_UPDATE and known:
                 if p.value_100udeg is None or abs(p.value_100udeg) > 1_800_000:
                     status = ap.PARAM_STATUS_REFUSED
-                elif p.param == ap.PARAM_ALPHA:
-                    self.alpha_100udeg = p.value_100udeg
-                else:
-                    self.beta_100udeg = p.value_100udeg
-            value = {ap.PARAM_ALPHA: self.alpha_100udeg, ap.PARAM_BETA: self.beta_100udeg}.get(
-                p.param, 0)
+                elif not self.set_angle(p.param, p.value_100udeg):
+                    status = ap.PARAM_STATUS_REFUSED
+            value = self.get_angle(p.param) if known else 0
             answer = ap.CAL_CUSTOM_RESPONSE if p.calibration_id == ap.CAL_CUSTOM_REQUEST else \
                 ap.CAL_CUSTOM_UPDATE_RESPONSE
             self.queue.append(ap.CustomCalibrationPage(answer, p.param, value, status).encode())
         elif isinstance(p, ap.CrankParametersPage):
-            if p.crank_length_raw <= 0xFE:
+            if p.crank_length_raw <= 0xFD and self.set_crank_length(p.crank_length_mm):
                 self.crank_raw = p.crank_length_raw
+            elif p.crank_length_raw == 0xFE:
+                self.crank_raw = 0xFE
             self.queue.append(self.page(ap.PARAMETERS))
         elif isinstance(p, ap.RequestDataPage):
             for _ in range(max(1, min(p.times & 0x7F, 4))):
@@ -309,11 +336,13 @@ class SimpleLink:
             elif isinstance(cmd, GetCalibration | ZeroOffset):
                 self._out += encode(self.calibration)
             elif isinstance(cmd, SetCalibration):
-                if cmd.mask & 1:
-                    self.calibration = Calibration(
-                        cmd.alpha_100udeg, self.calibration.beta_100udeg,
-                        self.calibration.crank_length_100um, self.calibration.imu_offset_10um,
-                        0, 0, self.calibration.valid | 1)
+                c = self.calibration
+                self.calibration = Calibration(
+                    cmd.alpha_100udeg if cmd.mask & 1 else c.alpha_100udeg,
+                    cmd.beta_100udeg if cmd.mask & 2 else c.beta_100udeg,
+                    cmd.crank_length_100um if cmd.mask & 4 else c.crank_length_100um,
+                    cmd.imu_offset_10um if cmd.mask & 8 else c.imu_offset_10um,
+                    c.zero_fb1_gf, c.zero_fb2_gf, c.valid | (cmd.mask & 3))
                 self._out += encode(self.calibration)
             elif isinstance(cmd, SetStream):
                 self.streaming = bool(cmd.enable)
@@ -366,7 +395,7 @@ class Faults:
 
     ``miss_rate``: share of broadcasts replaced by an RX fail event;
     ``dropouts``: ``(start_s, duration_s)`` ride-time spans with the sensor away;
-    ``tx_fail_first``: the first N acknowledged/burst sends from the host fail;
+    ``tx_fail_first``: the first N acknowledged sends from the host fail;
     ``burst_loss_rate``: share of tunnel transfers that lose a packet (half of
     them as a skipped packet, half as a failed transfer event).
     """
@@ -391,18 +420,48 @@ class FakeAntStick:
         The key the sensor's network uses: a stick given another key never finds it.
     speed : float
         Ride time runs ``speed`` times faster than real time.
+    sensor : SensorConfig, optional
+        The ANT+ side's identity and behaviour (default: from the link's unit).
+        With a ``FakeMeter`` link, α/β (0xBA–0xBD), the crank length (0x02) and
+        the manual zero (0xAA, the unit's own ZERO_OFFSET) go to the unit.
+    faults : Faults
+    seed : int
+        Seed of the missed messages and burst losses.
+    extended : bool
+        The stick takes lib config / extended messages (else pairing needs a
+        channel-id request).
+    startup_message : bool
+        Answer a reset with a startup message (some sticks do not).
+
+    ``stats``, ``commands`` (host commands by name, in order), ``state``,
+    ``opens`` and ``key_ok`` let tests see what happened; the key itself is
+    compared and never kept.
     """
 
     def __init__(self, track, link=None, *, sensor: SensorConfig | None = None,
                  raw_mode: bool = True, network_key: bytes | None = None, speed: float = 1.0,
-                 faults: Faults | None = None, seed: int = 0, extended: bool = True) -> None:
-        self.sensor = PowerSensor(track, sensor)
+                 faults: Faults | None = None, seed: int = 0, extended: bool = True,
+                 startup_message: bool = True) -> None:
         self.link = link if link is not None else SimpleLink(track)
+        given = sensor
+        if sensor is None:
+            sensor = self._config_from_link(self.link)
+        self.sensor = PowerSensor(track, sensor)
+        if hasattr(self.link, "calibration") and hasattr(self.link, "receive"):
+            self.sensor.get_angle = self._link_angle
+            self.sensor.set_angle = self._set_link_angle
+            self.sensor.set_crank_length = self._set_link_crank
+            if not isinstance(self.link, SimpleLink) and (given is None or not given.refuse_zero):
+                self.sensor.start_zero = self._start_link_zero
+        self._zero_seq: int | None = None
+        self._zero_watch = StreamDecoder()
+        self._cmd_seq = 0
         self.raw_mode = raw_mode
         self.expected_key = network_key
         self.speed = speed
         self.faults = faults or Faults()
         self.extended_capable = extended
+        self.startup_message = startup_message
         self._rng = np.random.default_rng(seed)
         self._decoder = ant.AntStreamDecoder()
         self._host_tunnel = ant.BurstTunnel()
@@ -428,6 +487,62 @@ class FakeAntStick:
         self._search_since = 0.0
         self._rx_fails = 0
         self._sent_search = False
+
+    # -- the unit behind it ---------------------------------------------------------------
+
+    @staticmethod
+    def _config_from_link(link) -> SensorConfig:
+        """The sensor's ANT+ identity and crank length from the unit's own, when it has them."""
+        cfg = SensorConfig()
+        unit = getattr(link, "unit", None)
+        cal = getattr(link, "calibration", None)
+        if unit is not None:
+            cfg.serial = getattr(unit, "serial", cfg.serial)
+            cfg.hw_revision = getattr(unit, "hw_rev", cfg.hw_revision)
+        elif getattr(link, "info", None) is not None and not callable(link.info):
+            cfg.serial = link.info.serial
+        if isinstance(cal, Calibration) and cal.crank_length_100um:
+            mm = cal.crank_length_mm
+            if 110.0 <= mm <= 236.5:
+                cfg.crank_length_mm = round(mm * 2) / 2
+        return cfg
+
+    def _link_angle(self, param: int) -> int:
+        cal = self.link.calibration
+        return cal.alpha_100udeg if param == ap.PARAM_ALPHA else cal.beta_100udeg
+
+    def _set_link_angle(self, param: int, value_100udeg: int) -> bool:
+        # the unit's firmware writes its flash, as SET_CALIBRATION would (and says so on the link)
+        self._cmd_seq = self._cmd_seq % 255 + 1
+        mask = 1 if param == ap.PARAM_ALPHA else 2
+        self.link.receive(encode(SetCalibration(self._cmd_seq, mask, value_100udeg,
+                                                value_100udeg, 0, 0)))
+        return self._link_angle(param) == value_100udeg
+
+    def _start_link_zero(self) -> bool:
+        # the unit's own ZERO_OFFSET (2 s average, refused if the crank moves): its ACK,
+        # watched for on the link, becomes 0xAC or 0xAF
+        self._cmd_seq = self._cmd_seq % 255 + 1
+        self._zero_seq = self._cmd_seq
+        self._zero_watch.reset()
+        self.link.receive(encode(ZeroOffset(self._cmd_seq)))
+        return True
+
+    def _watch_zero(self, out: bytes) -> None:
+        for msg in self._zero_watch.feed(out):
+            if isinstance(msg, Calibration):
+                self._zero_cal = msg
+            elif isinstance(msg, Ack) and msg.command_type == ZeroOffset.TYPE \
+                    and msg.command_seq == self._zero_seq:
+                self._zero_seq = None
+                cal = getattr(self, "_zero_cal", None) or self.link.calibration
+                self.sensor.zero_done(msg.result == AckResult.OK, cal.zero_fb1_gf)
+
+    def _set_link_crank(self, crank_length_mm: float) -> bool:
+        self._cmd_seq = self._cmd_seq % 255 + 1
+        want = round(crank_length_mm * 10)
+        self.link.receive(encode(SetCalibration(self._cmd_seq, 4, 0, 0, want, 0)))
+        return self.link.calibration.crank_length_100um == want
 
     # -- life cycle --------------------------------------------------------------------
 
@@ -524,6 +639,8 @@ class FakeAntStick:
             if ride_s >= next_tunnel:
                 with self._link_lock:
                     out = self.link.advance(TUNNEL_TICK_S)
+                if self._zero_seq is not None:
+                    self._watch_zero(out)
                 next_tunnel += TUNNEL_TICK_S
                 if out and self.raw_mode and self.state == "tracking":
                     self._tunnel(out)
@@ -608,7 +725,8 @@ class FakeAntStick:
             self.commands.append(msg.type_name)
             if mid == M.RESET_SYSTEM:
                 self.state, self.ext_flags, self.key_ok = "unassigned", 0, None
-                self._send(ant.Startup(0x20).encode())
+                if self.startup_message:  # some sticks stay silent after a reset
+                    self._send(ant.Startup(0x20).encode())
             elif mid == M.REQUEST_MESSAGE and len(body) >= 2:
                 if body[1] == M.CAPABILITIES:
                     self._send(ant.Capabilities(8, 8, b"\x00\x00\x00\x00").encode())
@@ -669,7 +787,7 @@ class FakeAntStick:
             self._host_burst += data
             if msg.last:
                 self.stats["host_bursts"] += 1
-                if self._tx_fails():
+                if self._tx_fails(count=False):
                     self._host_burst.clear()
                     return
                 self._event(ant.RF_EVENT, ant.EventCode.TRANSFER_TX_COMPLETED)
@@ -677,8 +795,8 @@ class FakeAntStick:
                     self.link.receive(bytes(self._host_burst))
                 self._host_burst.clear()
 
-    def _tx_fails(self) -> bool:
-        if self.state != "tracking" or self._tx_fail_left > 0:
+    def _tx_fails(self, count: bool = True) -> bool:
+        if self.state != "tracking" or (count and self._tx_fail_left > 0):
             if self.state == "tracking":
                 self._tx_fail_left -= 1
             self.stats["tx_failed"] += 1

@@ -17,8 +17,9 @@ viewer); the crank turns +z when pedalling forward.
 
 Everything is vectorised over blocks of samples; a source (a ride, or the
 hung-mass scenario) gives the motion and forces at any true times, and
-:class:`Sensor` turns them into what the unit reports. Sensor noise is drawn
-row by row, so the same seed gives the same samples whatever the block sizes.
+:class:`Sensor` turns them into what the unit reports. Sensor noise is a
+function of the seed and the sample number, so the same seed gives the same
+samples whatever the block sizes.
 """
 
 from __future__ import annotations
@@ -438,8 +439,9 @@ class RideSource:
         self._power = profile.power_w
         speed = np.where(np.isnan(profile.speed_mps), 0.85 * omega, profile.speed_mps)
         self._speed = speed
-        # GPS speed is jumpy: a bike does not brake or speed up harder than this
-        self._accel = np.clip(np.gradient(speed, t), -4.0, 4.0)
+        # the bike's acceleration on each step of the speed profile; GPS speed is
+        # jumpy, and a bike does not brake or speed up harder than this
+        self._accel = np.clip(np.diff(speed) / np.diff(t), -4.0, 4.0)
         grade = np.nan_to_num(profile.grade_pct, nan=0.0)
         self._pitch = np.arctan(grade / 100.0)
         self._standing = profile.standing.astype(float)
@@ -497,7 +499,7 @@ class RideSource:
 
         # the bike: pitch on a grade, forward acceleration, lean in bends
         pitch = self._interp(self._pitch, tc)
-        a_fwd = self._interp(self._accel, tc)
+        a_fwd = np.where((t >= 0) & (t <= self._t[-1]), self._accel[i], 0.0)
         lean = np.zeros(n)
         lean_rate = np.zeros(n)
         a_lat = np.zeros(n)

@@ -141,7 +141,9 @@ def test_monitor_json_and_the_key_is_never_written(capsys, caplog, tmp_path, mon
 
         with open(mcap_path, "rb") as f:
             topics = {c.topic for c in make_reader(f).get_summary().channels.values()}
-        assert {"/ant/ant_power_only", "/ant/ant_power"} <= topics
+        ant_topics = {t.rsplit("/", 1)[-1].removeprefix("ant_") for t in topics
+                      if t.startswith("/ant/")}
+        assert {"power_only", "crank_torque", "power"} <= ant_topics  # pages and readings
         assert len(read_mcap(mcap_path).table) > 100
     # the capture reads back as a device-link recording with --ant
     rec = read_recording(capture, ant=True)
@@ -170,7 +172,7 @@ def test_device_commands_over_ant(capsys):
         cal = run("set-calibration", alpha=66.1234, beta=-0.5, crank_length=175.0)
         assert cal["alpha_deg"] == pytest.approx(66.1234)
         assert cal["beta_deg"] == pytest.approx(-0.5) and cal["crank_length_mm"] == 175.0
-        assert stick.sensor.alpha_100udeg == 661234
+        assert stick.link.calibration.alpha_100udeg == 661234  # in the unit's flash
         info = run("info")
         assert info["serial"] == 0x00ABCDEF and info["manufacturer_id"] == 255
         assert info["battery_v"] == pytest.approx(3.9, abs=0.01)
@@ -228,3 +230,23 @@ def test_static_procedure_through_the_tunnel():
     assert abs(wrap_deg(r.alpha_true_deg - unit.alpha_deg)) < 5 * r.alpha_true_sigma_deg + 0.01
     assert r.serial == unit.serial
     assert any(e.kind == "static_result" for e in rec.events)
+
+
+def test_manual_zero_is_the_units_own_zero_offset():
+    from pedalcal.replay.meter import FakeMeter
+    from pedalcal.replay.physics import StaticScenario, UnitParams
+
+    unit = UnitParams(gauge_zero_kgf=(1.2, -0.7))
+    meter = FakeMeter(unit, StaticScenario(5.0, (("unloaded", 1e6),), turn_period_s=5.0), seed=1)
+    stick = FakeAntStick(segments_track([("coast", 1e6)]), meter, network_key=KEY, speed=8)
+    path = stick.start()
+    try:
+        assert cli_ant.device_ant("zero", path, 115200, False, network_key=KEY) == 0
+        zero_gf = stick.call(lambda m: (m.calibration.zero_fb1_gf, m.calibration.zero_fb2_gf))
+        assert zero_gf[0] == pytest.approx(1200, abs=30) and zero_gf[1] == pytest.approx(
+            -700, abs=30)
+        stick.set_phase("turning")  # the crank moves during the 2 s average: refused
+        with pytest.raises(DeviceError, match="0xAF"):
+            cli_ant.device_ant("zero", path, 115200, False, network_key=KEY)
+    finally:
+        stick.stop()

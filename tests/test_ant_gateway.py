@@ -1,6 +1,7 @@
 """The ANT gateway end to end: pyserial on a real pty against the fake ANT stick."""
 
 import contextlib
+import json
 
 import pytest
 
@@ -91,6 +92,13 @@ def test_pairing_without_extended_data_asks_for_the_channel_id():
         assert not gw.extended_data
         assert gw.paired_device == 12345
         assert "ant_request_message" in stick.commands[3:]
+
+
+def test_a_stick_without_startup_message_still_comes_up():
+    with running(startup_message=False, gw_kwargs={"startup_timeout_s": 0.3}) as (
+            stick, gw, rec):
+        assert gw.wait_for(lambda: gw.paired_device is not None, 10)
+        assert rec.kinds()[0] == "ant_no_startup"
 
 
 def test_wrong_key_never_pairs():
@@ -196,7 +204,7 @@ def test_raw_power_against_broadcast_shows_a_mis_set_alpha(stored_alpha_deg, che
         stick.stop()
 
 
-def test_estimator_works_through_the_tunnel(tmp_path):
+def test_estimator_works_through_the_tunnel(tmp_path, capsys):
     """The fake meter's physics through the burst tunnel: α from the ANT capture."""
     np = pytest.importorskip("numpy")
     from pedalcal.estimator import Geometry, estimate
@@ -228,6 +236,14 @@ def test_estimator_works_through_the_tunnel(tmp_path):
                                                 cal.imu_offset_mm))
     assert result.sigma_deg is not None and result.sigma_deg < 3
     assert abs(result.alpha_deg - 62.0) < max(1.0, 3 * result.sigma_deg)
+    # and the command line reads the same capture with --ant
+    from pedalcal.gateway import cli
+
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["estimate", str(capture), "--ant", "--json"])
+    assert exit_.value.code in (0, None)
+    assert json.loads(capsys.readouterr().out)["alpha_deg"] == pytest.approx(result.alpha_deg)
 
 
 def test_capture_blanks_an_echoed_key(tmp_path):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -60,6 +61,9 @@ def test_bin_to_mcap_carries_the_bytes_and_decodes_them(bin_file, tmp_path):
         reader = make_reader(f)
         topics = {ch.topic for ch in reader.get_summary().channels.values()}
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        blocks = [json.loads(m.data) for _, _, m in reader.iter_messages(
+            topics=["/device/samples"])]
+        status = [m for _, _, m in reader.iter_messages(topics=["/device/status"])]
         n_msgs = sum(1 for _ in reader.iter_messages())
     assert {RAW_TOPIC, "/device/samples", "/device/status", "/device/info",
             "/device/calibration"} <= topics
@@ -67,6 +71,15 @@ def test_bin_to_mcap_carries_the_bytes_and_decodes_them(bin_file, tmp_path):
     assert n_msgs > 0
     a, b = read_recording(bin_file), read_recording(out)
     np.testing.assert_array_equal(a.table, b.table)
+    assert all(len(blk["seq"]) == 10 for blk in blocks)
+    np.testing.assert_array_equal(np.concatenate([blk["seq"] for blk in blocks]), a.table["seq"])
+    t_us = np.concatenate([blk["t_device_us"] for blk in blocks])
+    np.testing.assert_allclose((t_us - t_us[0]) * 1e-6, a.table["t_s"])
+    np.testing.assert_allclose(np.concatenate([blk["wz_dps"] for blk in blocks]),
+                               a.table["wz_dps"])
+    assert len(status) == 12  # one STATUS every 100 samples
+    times = [blk["t_host_s"] for blk in blocks]
+    np.testing.assert_allclose(np.diff(np.concatenate(times)), 0.01, atol=1e-6)  # nominal
     assert a.stats.as_dict() == b.stats.as_dict()
     proc = subprocess.run([str(RERUN), "mcap", "check", str(out)], capture_output=True,
                           text=True, timeout=60)

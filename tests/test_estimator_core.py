@@ -361,3 +361,19 @@ def test_energy_sensitivity_matches_radial_to_tangential_ratio():
         / power.energy_j(f_t * om, table["t_s"])
     assert errs[2] == pytest.approx(slope, rel=0.02)
     assert 0.015 < abs(errs[2]) < 0.025  # about 2 %/deg, like the paper's Fig. 7
+
+
+def test_forgetting_tracks_without_the_detector():
+    p = RobustParams(forget_revs=150.0, cusum_h=1e9)  # detector off: forgetting alone
+    table, _ = ride(duration_s=780, alpha_jump=(600.0, 2.0), bias_g=(0.02, 0.01))
+    _, e = step(initial_state(p), table, GEO, p)
+    assert abs(err(e.alpha_deg, 67.19)) < 0.2
+    assert e.jumps == 0
+
+
+def test_paper_method_causal_filter_agrees():
+    table, _ = ride(duration_s=900, rpm=steady_blocks(900))
+    zero_phase = estimate(table, GEO, method="paper")
+    causal = estimate(table, GEO, method="paper", params=PaperParams(causal=True))
+    assert abs(err(causal.alpha_deg, zero_phase.alpha_deg)) < 0.1
+    assert abs(err(causal.alpha_deg, 65.19)) < 0.15

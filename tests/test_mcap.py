@@ -16,7 +16,7 @@ import pytest
 from mcap.reader import NonSeekingReader, make_reader
 
 from pedalcal.gateway.dispatch import Event
-from pedalcal.gateway.errors import InputError
+from pedalcal.gateway.errors import InputError, UsageError
 from pedalcal.gateway.inputs import read_recording, recording_from_bytes
 from pedalcal.gateway.sinks.mcap import (
     RAW_TOPIC,
@@ -104,7 +104,8 @@ EVENTS = [
            "t_device_s": 12.5, "power_w": float("nan")}),
     Event("static_result", "static done", 1_700_000_101.0, "info",
           {"alpha_true_deg": 65.19, "checks": {"still": {"passed": True}}}),
-    Event("disconnected", "unplugged", 1_700_000_102.0, "warning"),
+    Event("disconnected", "unplugged", 1_700_000_102.0, "warning",
+          {"port": Path("/dev/ttyUSB0"), "window": np.array([1.0, np.nan])}),
 ]
 
 
@@ -173,6 +174,7 @@ def test_every_decoded_topic_has_a_json_schema_and_parses(recorded):
     assert by_topic["/estimator"][0]["data"]["power_w"] is None
     assert by_topic["/procedure"][0]["data"]["alpha_true_deg"] == 65.19
     assert by_topic["/events"][0]["kind"] == "disconnected"
+    assert by_topic["/events"][0]["data"] == {"port": "/dev/ttyUSB0", "window": [1.0, None]}
     assert by_topic["/ant/power_only"][0] == {
         "event_count": 7, "pedal_power_pct": 40, "pedal_right": True, "cadence_rpm": 90,
         "accumulated_power_w": 1234, "instantaneous_power_w": 250}
@@ -279,6 +281,14 @@ def test_bad_files_are_clear_input_errors(tmp_path):
         read_mcap(empty)
     with pytest.raises(InputError):
         read_mcap(tmp_path / "missing.mcap")
+
+
+def test_an_unwritable_path_is_a_usage_error(tmp_path):
+    sink = McapSink(tmp_path / "no" / "such" / "dir" / "run.mcap")
+    (tmp_path / "no").write_text("a file, not a folder")
+    with pytest.raises(UsageError, match="--mcap"):
+        sink.open()
+    sink.stop()  # nothing to close, no error
 
 
 def test_nothing_happens_in_the_constructor_and_stop_is_idempotent(tmp_path):

@@ -9,6 +9,8 @@ from pedalcal.estimator.power import forces_nt
 from pedalcal.gateway.errors import InputError, UsageError
 from pedalcal.protocol import G_MPS2, TABLE_DTYPE
 from pedalcal.replay.physics import (
+    RideSource,
+    Sensor,
     StaticScenario,
     UnitParams,
     sample_times,
@@ -290,3 +292,37 @@ def test_the_packaged_rides_are_the_shared_ones():
         pytest.skip("no shared folder next to this checkout to compare with")
     for path in packaged:
         assert path.read_bytes() == (SHARED_RIDES_DIR / path.name).read_bytes()
+
+
+def test_accelerometer_matches_the_imu_position_differentiated_twice():
+    # independent of the closed form: place O' = O + r·x in the bike plane, differentiate
+    unit = UnitParams(alpha_deg=-75.0, beta_deg=2.0, imu_offset_mm=25.0, **QUIET)
+    prof = synthetic_profile([("ramp", 20, 60, 110, 150, 400)], jitter=False)
+    source = RideSource(prof, lean=False, ripple=0.05)
+    h = 1e-4
+    t = (np.arange(100, 1900, 7) + 0.5) / 100.0  # inside the ramp, off its 1 s knots
+    fine = (t[:, None] + np.array([-h, 0.0, h])).ravel()
+    motion = source.motion(unit, fine)
+    th = motion.theta_rad.reshape(-1, 3)
+    ab = math.radians(unit.alpha_deg + unit.beta_deg)
+    big_r, r = unit.crank_length_mm * 1e-3, unit.imu_offset_mm * 1e-3
+    pos = np.stack([-big_r * np.sin(th) - r * np.sin(th + ab),
+                    big_r * np.cos(th) + r * np.cos(th + ab)], axis=-1)  # (n, 3, xy)
+    acc = (pos[:, 2] - 2 * pos[:, 1] + pos[:, 0]) / h**2
+    # plus gravity (up) and the bike speeding up (forward is -x)
+    speed = motion.extra["speed_mps"].reshape(-1, 3)
+    a_bike = (speed[:, 2] - speed[:, 0]) / (2 * h)
+    assert np.abs(a_bike).max() > 0.1  # the ramp speeds the bike up: the term matters
+    f = acc + np.array([0.0, G_MPS2]) - np.outer(a_bike, [1.0, 0.0])
+    psi = th[:, 1] + math.pi / 2 + ab  # IMU x in the bike plane
+    ax = (f[:, 0] * np.cos(psi) + f[:, 1] * np.sin(psi)) / G_MPS2
+    ay = (-f[:, 0] * np.sin(psi) + f[:, 1] * np.cos(psi)) / G_MPS2
+    at_samples = source.motion(unit, t)
+    readings = Sensor(unit).measure(at_samples)
+    assert np.abs(ax - readings["ax_g"]).max() < 2e-4
+    assert np.abs(ay - readings["ay_g"]).max() < 2e-4
+    # the gyro is the crank rate, and omega_dot its derivative
+    omega = (th[:, 2] - th[:, 0]) / (2 * h)
+    assert np.abs(np.deg2rad(readings["wz_dps"]) - omega).max() < 1e-5
+    omega_dot = (th[:, 2] - 2 * th[:, 1] + th[:, 0]) / h**2
+    assert np.abs(at_samples.omega_dot_rad_s2 - omega_dot).max() < 0.05

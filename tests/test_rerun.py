@@ -56,6 +56,14 @@ def column(path: Path, entity: str, name: str) -> list:
     return values
 
 
+def device_times_s(path: Path, entity: str) -> np.ndarray:
+    ns = []
+    for ch in RrdReader(path).stream():
+        if ch.entity_path == entity and not ch.is_static:
+            ns += ch.to_record_batch().column("device_time").cast("int64").to_pylist()
+    return np.array(ns) * 1e-9
+
+
 def views(path: Path) -> dict[str, str]:
     reader = RrdReader(path)
     (bp,) = reader.blueprints()
@@ -78,8 +86,8 @@ def stream(n: int) -> bytes:
     """INFO, CALIBRATION (α = 90°), then n samples at 90 rpm, 10 kgf along B1."""
     out = [encode(Info(0x00ABCDEF, 2, 1, 4, 0, 100, "PM-1")),
            encode(calibration_from_units(90.0, 0.24, 175.0, 10.0, valid=3))]
-    out += [encode(Sample(i % 65536, i * 10_000, 10_000, 0, -1500, 300, 0, 0, 0, 540_000, 0))
-            for i in range(n)]
+    out += [encode(Sample(i % 65536, (4_294_000_000 + i * 10_000) % (1 << 32), 10_000, 0,
+                          -1500, 300, 0, 0, 0, 540_000, 0)) for i in range(n)]
     return b"".join(out)
 
 
@@ -153,6 +161,10 @@ def test_live_sink_saves_every_series_events_and_blueprint(tmp_path):
     texts = [v[0] for v in column(path, "/events", "TextLog:text")]
     assert any("alpha_jump" in x for x in texts) and any("gauge warm" in x for x in texts)
     # F_T with the CALIBRATION's α = 90° until the first estimate came
+    # one timeline for samples and estimates: device seconds from the first sample
+    np.testing.assert_allclose(device_times_s(path, "/power_w"), np.arange(1000) * 0.01,
+                               atol=2e-9)
+    np.testing.assert_allclose(device_times_s(path, "/alpha/estimate_deg"), [5.0, 6.0, 7.0])
     ft = np.array([v[0] for v in column(path, "/force/f_t_n", "Scalars:scalars")])
     assert ft[:100] == pytest.approx(98.0665)
     v = views(path)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import json
+import math
 import re
 import struct
 import threading
@@ -48,7 +49,7 @@ from pedalcal.protocol import (
 from pedalcal.protocol.messages import MESSAGE_TYPES
 
 from ..dispatch import Event, Listener
-from ..errors import InputError
+from ..errors import InputError, UsageError
 
 RAW_TOPIC = "/link/raw"
 RAW_ENCODING = "application/octet-stream"  # no schema: bytes as they came off the link
@@ -139,18 +140,20 @@ def _jsonable(value: Any) -> Any:
     if isinstance(value, (bytes, bytearray, memoryview)):
         return bytes(value).hex()
     if isinstance(value, np.ndarray):
-        return value.tolist()
+        return _jsonable(value.tolist())
     if isinstance(value, np.generic):
-        return value.item()
+        return _jsonable(value.item())
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return {k: _jsonable(v) for k, v in dataclasses.asdict(value).items() if k != "raw"}
     if isinstance(value, dict):
         return {str(k): _jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [_jsonable(v) for v in value]
-    if isinstance(value, float) and not np.isfinite(value):
+    if isinstance(value, float) and not math.isfinite(value):
         return None  # JSON has no NaN
-    return value
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    return str(value)  # a Path, an exception ...: recorded as text, never a crash
 
 
 def _enum_name(enum_cls: type[enum.Enum], value: int) -> str:
@@ -256,8 +259,11 @@ class McapSink(Listener):
         with self._lock:
             if self._writer is not None or self._closed:
                 return
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = open(self.path, "wb")  # noqa: SIM115 - closed in stop()
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self._file = open(self.path, "wb")  # noqa: SIM115 - closed in stop()
+            except OSError as exc:
+                raise UsageError(f"--mcap {self.path}: {exc.strerror or exc}") from None
             # chunk_size is a ceiling; the flusher closes chunks every second anyway
             self._writer = Writer(self._file, compression=CompressionType.ZSTD,
                                   chunk_size=4 * 1024 * 1024)
@@ -280,14 +286,20 @@ class McapSink(Listener):
             if self._closed:
                 return
             if self._writer is None:
-                self.open()
+                try:
+                    self.open()  # a run without data still leaves a valid file
+                except UsageError:
+                    self._closed = True
+                    return
             self._closed = True
             self._stop.set()
-            self._write_block()
-            if self.info is not None:
-                self._writer.add_metadata("unit", self._unit_metadata())
-            self._writer.finish()
-            self._file.close()
+            try:
+                self._write_block()
+                if self.info is not None:
+                    self._writer.add_metadata("unit", self._unit_metadata())
+                self._writer.finish()
+            finally:
+                self._file.close()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=2.0)
 
@@ -812,7 +824,8 @@ def capture_to_mcap(data: bytes, path: str | Path, metadata: dict[str, Any] | No
 
     A capture has no host times: raw chunks of ``samples_per_chunk`` SAMPLE
     frames get log times at the unit's sample rate (INFO's, else 100 Hz)
-    from ``start_s`` (or ending at ``end_s``; default: ending now). For
+    from ``start_s`` (or ending at ``end_s``; default: ending now). Decoded
+    in bulk (``decode_capture``), so a 4-hour capture takes seconds. For
     ``simulate --out X.mcap`` and ``convert X.bin X.mcap``.
 
     Parameters
@@ -823,17 +836,61 @@ def capture_to_mcap(data: bytes, path: str | Path, metadata: dict[str, Any] | No
         Added to the ``pedalcal`` record, with ``timing = nominal``.
     start_s, end_s : float, optional
         Host time of the first or the last sample, seconds since the epoch.
+    samples_per_chunk : int
+        SAMPLE frames per raw message and per ``/device/samples`` message.
     """
+    from pedalcal.protocol import decode_capture
+    from pedalcal.protocol.stream import SEQ_MODULO
     from pedalcal.replay.player import nominal_playback
 
     pb = nominal_playback(data)
-    ends, t = pb.ends, pb.t_s
-    if ends.size > samples_per_chunk:
-        keep = np.append(np.arange(samples_per_chunk - 1, ends.size - 1, samples_per_chunk),
-                         ends.size - 1)
-        ends, t = ends[keep], t[keep]
+    cap = decode_capture(data)
     if start_s is None:
         start_s = (time.time() if end_s is None else float(end_s)) - pb.duration_s
+    t_ns = np.round((start_s + pb.t_s) * 1e9).astype(np.int64)  # per playback chunk
+    n_chunks = pb.ends.size
+    # every `samples_per_chunk`-th playback chunk ends a raw message
+    cut = np.append(np.arange(samples_per_chunk - 1, n_chunks - 1, samples_per_chunk),
+                    n_chunks - 1)
+    samples, t_dev = cap.samples, cap.t_device_us
+    seq = samples["seq"].astype(np.int64)
+    lost = np.zeros(len(samples), dtype=np.int64)
+    if len(samples) > 1:
+        gap = (np.diff(seq) - 1) % SEQ_MODULO
+        lost[1:] = np.where(gap == SEQ_MODULO - 1, 0, gap)
+    columns = {key: np.round(samples[wire] * k, 3) for key, wire, k in _SAMPLE_COLUMNS}
+    others = iter(cap.messages)
+    pending = next(others, None)
     meta = dict(metadata or {})
     meta["timing"] = "nominal"
-    return write_mcap(data, ends, np.round((start_s + t) * 1e9).astype(np.int64), path, meta)
+    sink = McapSink(path, meta, block_samples=1 << 30)
+    sink.open()
+    try:
+        start, first_sample = 0, 0
+        for j in cut.tolist():
+            end = int(pb.ends[j])
+            t = int(t_ns[j])
+            sink.write_raw(data[start:end], t)
+            start = end
+            # samples decoded from the bytes so far (a bad frame is not a sample)
+            last_sample = min(j + 1, len(samples))
+            # messages before the last sample of this chunk came in it
+            while pending is not None and pending[0] < last_sample:
+                sink.on_message(pending[1], t * 1e-9)
+                pending = next(others, None)
+            if last_sample > first_sample:
+                sl = slice(first_sample, last_sample)
+                body = {"seq": seq[sl].tolist(), "t_device_us": t_dev[sl].tolist(),
+                        "lost_before": lost[sl].tolist()}
+                body.update({key: col[sl].tolist() for key, col in columns.items()})
+                body["flags"] = samples["flags"][sl].tolist()
+                body["t_host_s"] = (t_ns[sl] * 1e-9).tolist()
+                with sink._lock:
+                    sink._write_json(SAMPLES_TOPIC, SAMPLES_SCHEMA, t * 1e-9, body)
+                first_sample = last_sample
+        while pending is not None:
+            sink.on_message(pending[1], float(t_ns[-1]) * 1e-9)
+            pending = next(others, None)
+    finally:
+        sink.stop()
+    return sink

@@ -4,8 +4,9 @@ Entity paths (contract 4): ``/cadence_rpm``, ``/power_w``, ``/force/f_t_n``,
 ``/force/f_n_n``, ``/accel/a_x_g``, ``/accel/a_y_g``, ``/omega_rad_s``,
 ``/selection``, ``/alpha/estimate_deg``, ``/alpha/upper_deg``,
 ``/alpha/lower_deg``, ``/force_vector`` (crank frame: x = N, y = T) and
-``/events`` (text log). Timeline ``device_time`` (seconds); live rows also
-carry ``host_time``.
+``/events`` (text log). Timeline ``device_time``: seconds of device time from
+the first sample (the table's ``t_s``, the estimator's ``t_device_s``); live
+rows also carry ``host_time``.
 
 Modes (``--rerun MODE``): ``spawn``, ``connect[=URL|PORT]``,
 ``serve[=GRPC_PORT]`` (gRPC and web viewer bound to 127.0.0.1 only),
@@ -347,6 +348,7 @@ class RerunSink(Listener):
         self._web: subprocess.Popen | None = None
         self._opened = False
         self._viewer: subprocess.Popen | None = None
+        self._t0_us: int | None = None
 
     # -- life cycle --
     def open(self) -> None:
@@ -477,8 +479,11 @@ class RerunSink(Listener):
         if not self.enabled:
             return
         if isinstance(message, Sample):
-            t_dev = (message.t_device_us if message.t_device_us is not None
-                     else message.t_us) * 1e-6
+            # device time from the first sample, as the table's t_s and the estimator's
+            t_us = message.t_device_us if message.t_device_us is not None else message.t_us
+            if self._t0_us is None:
+                self._t0_us = t_us
+            t_dev = (t_us - self._t0_us) * 1e-6
             with self._lock:
                 self._rows.append((t_dev, t_host_s, message))
                 self._last_t_device_s = t_dev
