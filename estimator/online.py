@@ -150,6 +150,11 @@ def _add_row(st: OnlineState, z: complex, y: complex, t_end: float, p: RobustPar
     jumped = False
     fit = st.fit
     idx = st.rows_total
+    weight = 1.0
+    if fit is not None and st.since_reset >= p.settle_revs and p.huber_k > 0:
+        # Huber weight from the innovation against the fit so far (|e|² ~ 2·s²·χ²₂)
+        r = abs(y - fit.b - fit.c * z) / math.sqrt(2.0 * fit.s2) if fit.s2 > 0 else 0.0
+        weight = min(1.0, p.huber_k / r) if r > 0 else 1.0
     if (fit is not None and st.since_reset >= p.settle_revs
             and fit.sigma_psi_deg < p.jump_min_deg / 4):
         cz = fit.c * z
@@ -172,7 +177,7 @@ def _add_row(st: OnlineState, z: complex, y: complex, t_end: float, p: RobustPar
                 _restart(st, sp if gp > p.cusum_h else sn, t_end, p)
                 return True
     forget = math.exp(-1.0 / p.forget_revs) if p.forget_revs else 1.0
-    st.stats = st.stats.add(z, y, forget)
+    st.stats = st.stats.add(z, y, forget, weight)
     _ring_put(st, z, y, t_end, idx)
     st.rows_total += 1
     st.since_reset += 1

@@ -35,7 +35,18 @@ REV_DTYPE = np.dtype([
     ("n_samples", "i8"),
 ])
 
-_N_SUMS = 24
+#: world-vector terms per revolution: ϑ^k·e^{−iφ}, k < WORLD_TERMS (2: W0 + W1·ϑ)
+WORLD_TERMS = 2
+_K = WORLD_TERMS
+# layout of the real sums vector of a revolution
+_W = 0                              # Σw
+_POW = 1                            # Σw·ϑ^p, p = 1 .. 2K−2
+_E = _POW + 2 * _K - 2              # Σw·ϑ^k·e^{−iφ} (re, im), k < K
+_A = _E + 2 * _K                    # Σw·a (re, im), then Σw·ϑ^k·e^{iφ}·a (re, im)
+_W2 = _A + 2 + 2 * _K               # Σw·ω², then Σw·ϑ^k·e^{iφ}·ω² (re, im)
+_WD = _W2 + 1 + 2 * _K              # Σw·ω̇, then Σϑ^k·e^{iφ}·w·ω̇ (re, im)
+_XY = _WD + 1 + 2 * _K              # Σw·(wx² + wy²)
+_N_SUMS = _XY + 1
 
 
 @dataclass(frozen=True)
@@ -54,67 +65,64 @@ class RevCarry:
 
 
 def _moments(w, wdot, om2, ax, ay, ph, wxy2):
-    """Per-sample terms of the Gram matrix and projections, shape (24, n)."""
-    c, s = np.cos(ph), np.sin(ph)  # e^{+iφ} = c + i s (conjugate of the basis e^{−iφ})
+    """Per-sample terms of the Gram matrices and projections, shape (_N_SUMS, n)."""
     vt = ph / TWO_PI - 0.5
-    wc, ws = w * c, w * s
+    ep = np.exp(1j * ph)  # e^{+iφ}, the conjugate of the basis' e^{−iφ}
     out = np.empty((_N_SUMS, w.size))
-    # Gram: Σw, Σw·e^{−iφ} (re, im), Σw·ϑ·e^{−iφ} (re, im), Σw·ϑ, Σw·ϑ²
-    out[0] = w
-    out[1] = wc
-    out[2] = -ws
-    out[3] = wc * vt
-    out[4] = -ws * vt
-    out[5] = w * vt
-    out[6] = w * vt * vt
-    # projections of a = ax + i·ay: Σw·a, Σw·e^{iφ}·a, Σw·ϑ·e^{iφ}·a
-    out[7] = w * ax
-    out[8] = w * ay
-    out[9] = wc * ax - ws * ay
-    out[10] = wc * ay + ws * ax
-    out[11] = out[9] * vt
-    out[12] = out[10] * vt
-    # of ω² (real): Σw·ω², Σw·e^{iφ}·ω², Σw·ϑ·e^{iφ}·ω²
-    out[13] = w * om2
-    out[14] = wc * om2
-    out[15] = ws * om2
-    out[16] = out[14] * vt
-    out[17] = out[15] * vt
-    # of ω̇ with weight w (w·ω̇ = Δ(ω²)/2, which telescopes: no Σ(Δω)² bias)
-    out[18] = wdot
-    out[19] = c * wdot
-    out[20] = s * wdot
-    out[21] = out[19] * vt
-    out[22] = out[20] * vt
-    out[23] = w * wxy2
+    out[_W] = w
+    pw = w.copy()
+    for p in range(1, 2 * _K - 1):
+        pw = pw * vt
+        out[_POW + p - 1] = pw
+    a = ax + 1j * ay
+    ek = ep.copy()  # ϑ^k·e^{iφ}
+    for k in range(_K):
+        if k:
+            ek = ek * vt
+        we = w * ek
+        out[_E + 2 * k] = we.real
+        out[_E + 2 * k + 1] = -we.imag  # Σw·ϑ^k·e^{−iφ}
+        wa = we * a
+        out[_A + 2 + 2 * k] = wa.real
+        out[_A + 3 + 2 * k] = wa.imag
+        out[_W2 + 1 + 2 * k] = we.real * om2
+        out[_W2 + 2 + 2 * k] = we.imag * om2
+        out[_WD + 1 + 2 * k] = ek.real * wdot
+        out[_WD + 2 + 2 * k] = ek.imag * wdot
+    out[_A] = w * ax
+    out[_A + 1] = w * ay
+    out[_W2] = w * om2
+    out[_WD] = wdot
+    out[_XY] = w * wxy2
     return out
 
 
 def _means(sums: np.ndarray):
-    """Solve each revolution's 3×3 weighted least squares; the coefficients on 1."""
-    k = sums.shape[0]
-    g = np.empty((k, 3, 3), dtype=complex)
-    e1 = sums[:, 1] + 1j * sums[:, 2]  # Σw·e^{−iφ}
-    e2 = sums[:, 3] + 1j * sums[:, 4]  # Σw·ϑ·e^{−iφ}
-    g[:, 0, 0] = sums[:, 0]
-    g[:, 0, 1] = e1
-    g[:, 0, 2] = e2
-    g[:, 1, 0] = np.conj(e1)
-    g[:, 1, 1] = sums[:, 0]
-    g[:, 1, 2] = sums[:, 5]
-    g[:, 2, 0] = np.conj(e2)
-    g[:, 2, 1] = sums[:, 5]
-    g[:, 2, 2] = sums[:, 6]
-    rhs = np.empty((k, 3, 3), dtype=complex)
-    rhs[:, 0, 0] = sums[:, 7] + 1j * sums[:, 8]
-    rhs[:, 1, 0] = sums[:, 9] + 1j * sums[:, 10]
-    rhs[:, 2, 0] = sums[:, 11] + 1j * sums[:, 12]
-    rhs[:, 0, 1] = sums[:, 13]
-    rhs[:, 1, 1] = sums[:, 14] + 1j * sums[:, 15]
-    rhs[:, 2, 1] = sums[:, 16] + 1j * sums[:, 17]
-    rhs[:, 0, 2] = sums[:, 18]
-    rhs[:, 1, 2] = sums[:, 19] + 1j * sums[:, 20]
-    rhs[:, 2, 2] = sums[:, 21] + 1j * sums[:, 22]
+    """Solve each revolution's small weighted least squares; the coefficients on 1.
+
+    Basis ``{1, ϑ^k·e^{−iφ}}``; returns the means of a, ω² and ω̇, shape (k,) each.
+    """
+    m = sums.shape[0]
+    d = _K + 1
+    powers = np.empty((m, 2 * _K - 1))
+    powers[:, 0] = sums[:, _W]
+    powers[:, 1:] = sums[:, _POW:_POW + 2 * _K - 2]
+    g = np.empty((m, d, d), dtype=complex)
+    g[:, 0, 0] = sums[:, _W]
+    for k in range(_K):
+        e = sums[:, _E + 2 * k] + 1j * sums[:, _E + 2 * k + 1]
+        g[:, 0, k + 1] = e
+        g[:, k + 1, 0] = np.conj(e)
+        for l in range(_K):
+            g[:, k + 1, l + 1] = powers[:, k + l]
+    rhs = np.empty((m, d, 3), dtype=complex)
+    rhs[:, 0, 0] = sums[:, _A] + 1j * sums[:, _A + 1]
+    rhs[:, 0, 1] = sums[:, _W2]
+    rhs[:, 0, 2] = sums[:, _WD]
+    for k in range(_K):
+        rhs[:, k + 1, 0] = sums[:, _A + 2 + 2 * k] + 1j * sums[:, _A + 3 + 2 * k]
+        rhs[:, k + 1, 1] = sums[:, _W2 + 1 + 2 * k] + 1j * sums[:, _W2 + 2 + 2 * k]
+        rhs[:, k + 1, 2] = sums[:, _WD + 1 + 2 * k] + 1j * sums[:, _WD + 2 + 2 * k]
     beta = np.linalg.solve(g, rhs)
     return beta[:, 0, 0], beta[:, 0, 1], beta[:, 0, 2]
 
@@ -241,7 +249,7 @@ def revolutions(t_s: np.ndarray, omega_rad_s: np.ndarray, ax_g: np.ndarray, ay_g
         counts[0] += carry.n_samples
         t_first[0] = carry.t_start_s
 
-    done = (k_of < k_done[seg_of]) & (sums[:, 0] > 0)
+    done = (k_of < k_done[seg_of]) & (sums[:, _W] > 0)
     idx = np.flatnonzero(done)
     rows = np.zeros(idx.size, REV_DTYPE)
     if idx.size:
@@ -252,9 +260,9 @@ def revolutions(t_s: np.ndarray, omega_rad_s: np.ndarray, ax_g: np.ndarray, ay_g
         rows["ay_g"] = m_a.imag
         rows["zr"] = z.real
         rows["zi"] = z.imag
-        rows["m2"] = s[:, 13] / s[:, 0]
-        rows["turn_dps"] = np.sqrt(s[:, 23] / s[:, 0])
-        rows["weight_rad"] = s[:, 0]
+        rows["m2"] = s[:, _W2] / s[:, _W]
+        rows["turn_dps"] = np.sqrt(s[:, _XY] / s[:, _W])
+        rows["weight_rad"] = s[:, _W]
         rows["n_samples"] = counts[idx]
         rows["t_start_s"] = t_first[idx]
         rows["t_end_s"] = t_last[idx]

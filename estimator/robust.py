@@ -38,13 +38,15 @@ class RobustParams:
     turn_max_dps : revolutions with a larger rms rate about IMU x, y are left out:
         the bike is turning (its yaw leaks into the gyro z) or rocking [5 °/s]
     omega_dot_max : revolutions with a larger mean |ω̇| are left out: hard
-        accelerations come with a fast-changing bike acceleration [4 rad/s²]
+        accelerations come with a fast-changing bike acceleration [2 rad/s²]
     bias_prior_g : 1σ of the accelerometer bias assumed before any data [0.05 G]
     forget_revs : time constant of exponential forgetting, revolutions [None: off]
     jump_min_deg : smallest change of α the detector is tuned to [1°]
     cusum_h, cusum_clip : CUSUM threshold and clip, in σ of one revolution [10, 4]
     settle_revs : revolutions after a start or reset before detection runs [60]
     ring_revs : recent revolutions kept to refit from a change point [1024]
+    huber_k : revolutions whose residual exceeds this many σ get weight k/|r|
+        (a road bump, a sudden change of the bike's acceleration) [2.5]
     min_revs : fewer revolutions than this gives a warning [30]
     sigma_warn_deg : a larger σ gives a warning [0.5°]
     """
@@ -52,7 +54,7 @@ class RobustParams:
     omega_min_rad_s: float = 3.0
     gap_s: float = 0.05
     turn_max_dps: float = 5.0
-    omega_dot_max: float = 4.0
+    omega_dot_max: float = 2.0
     bias_prior_g: float = 0.05
     forget_revs: float | None = None
     jump_min_deg: float = 1.0
@@ -60,6 +62,7 @@ class RobustParams:
     cusum_clip: float = 4.0
     settle_revs: int = 60
     ring_revs: int = 1024
+    huber_k: float = 2.5
     min_revs: int = 30
     sigma_warn_deg: float = 0.5
 
@@ -75,12 +78,12 @@ class Stats:
     s_zy: complex = 0j  # Σ conj(z)·y
     s_yy: float = 0.0
 
-    def add(self, z: complex, y: complex, forget: float = 1.0) -> Stats:
-        """Forget by ``forget`` then add one revolution."""
-        f = forget
-        return Stats(f * self.n + 1.0, f * self.s_z + z, f * self.s_zz + abs(z) ** 2,
-                     f * self.s_y + y, f * self.s_zy + z.conjugate() * y,
-                     f * self.s_yy + abs(y) ** 2)
+    def add(self, z: complex, y: complex, forget: float = 1.0, weight: float = 1.0) -> Stats:
+        """Forget by ``forget`` then add one revolution with ``weight``."""
+        f, w = forget, weight
+        return Stats(f * self.n + w, f * self.s_z + w * z, f * self.s_zz + w * abs(z) ** 2,
+                     f * self.s_y + w * y, f * self.s_zy + w * z.conjugate() * y,
+                     f * self.s_yy + w * abs(y) ** 2)
 
     @staticmethod
     def from_rows(z: np.ndarray, y: np.ndarray) -> Stats:

@@ -443,11 +443,17 @@ class AntGateway:
 
     # -- ANT+ requests -----------------------------------------------------------------
 
-    def request_page(self, page_number: int, timeout_s: float = 2.0, retries: int = 2):
-        """Ask for a page with a 0x46 request and return it when it comes."""
+    def request_page(self, page_number: int, timeout_s: float = 2.0, retries: int = 2,
+                     descriptor1: int = 0xFF):
+        """Ask for a page with a 0x46 request and return it when it comes.
+
+        ``descriptor1``: the subpage, for pages that have them (0x01 for 0x02).
+        """
+        if page_number == ap.PARAMETERS and descriptor1 == 0xFF:
+            descriptor1 = 0x01  # the crank parameters subpage
         for _ in range(retries + 1):
             mark = self._mark()
-            self.send_acknowledged(ap.request_page(page_number))
+            self.send_acknowledged(ap.request_page(page_number, descriptor1=descriptor1))
             page = self._wait_inbox(
                 mark, lambda m: isinstance(m, ap.AntPage) and m.page_number == page_number,
                 timeout_s)

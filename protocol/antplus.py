@@ -603,9 +603,13 @@ def set_crank_length(crank_length_mm: float) -> bytes:
                   0xFF))
 
 
-def request_page(page: int, times: int = 1) -> bytes:
-    """0x46: request ``page`` to be sent ``times`` times (send acknowledged)."""
-    return RequestDataPage(page, times).encode()
+def request_page(page: int, times: int = 1, descriptor1: int = INVALID) -> bytes:
+    """0x46: request ``page`` to be sent ``times`` times (send acknowledged).
+
+    ``descriptor1`` names a subpage where the page has them (0x01 for the crank
+    parameters of page 0x02); 0xFF otherwise.
+    """
+    return RequestDataPage(page, times, descriptor1).encode()
 
 
 # --- power, cadence and torque -------------------------------------------------------

@@ -290,7 +290,8 @@ class PowerSensor:
             elif p.crank_length_raw == 0xFE:
                 self.crank_raw = 0xFE
             self.queue.append(self.page(ap.PARAMETERS))
-        elif isinstance(p, ap.RequestDataPage):
+        elif isinstance(p, ap.RequestDataPage) and (
+                p.requested_page != ap.PARAMETERS or p.descriptor1 in (0x01, 0xFF)):
             for _ in range(max(1, min(p.times & 0x7F, 4))):
                 self.queue.append(self.page(p.requested_page))
 

@@ -103,8 +103,6 @@ def load_playback(path: str | Path) -> Playback:
         from pedalcal.gateway.sinks.mcap import read_raw
 
         raw = read_raw(path)
-        if raw.metadata.get("pedalcal", {}).get("link") == "ant":
-            pass  # ANT bytes replay as they were: the consumer needs --ant
         if not raw.lengths.size:
             raise InputError(f"{path}: no /link/raw messages to play")
         t = (raw.log_time_ns - raw.log_time_ns[0]) * 1e-9
@@ -234,6 +232,7 @@ class PtyEndpoint:
 
     def write(self, data: bytes, timeout_s: float = 1.0) -> int:
         """Write what the pty takes within ``timeout_s``; count the rest as dropped."""
+        self._discard_input()
         view = memoryview(data)
         deadline = time.monotonic() + timeout_s
         p = select.poll()
@@ -253,6 +252,16 @@ class PtyEndpoint:
                 break
         self.dropped += len(view)
         return len(data) - len(view)
+
+    def _discard_input(self) -> None:
+        """Throw away what the consumer sent (commands a recording cannot answer), so
+        its writes never block on a full pty."""
+        while True:
+            try:
+                if not os.read(self._master, 4096):
+                    return
+            except (BlockingIOError, OSError):
+                return
 
     def linger(self, timeout_s: float = 1.0) -> None:
         """Keep the port up to ``timeout_s`` after the end so a reader can take the last

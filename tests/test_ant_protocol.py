@@ -296,3 +296,15 @@ def test_bulk_tunnel_clean_capture():
     got = [m.raw for m in StreamDecoder().feed(out)]
     assert 0 < len(got) < len(frames) and all(g in frames for g in got)
     assert ant.tunnel_bytes(b"") == (b"", 0) and ant.tunnel_bytes(b"\xa4") == (b"", 0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 255), st.binary(max_size=32))
+def test_any_well_framed_message_decodes_without_raising(msg_id, data):
+    wire = ant.encode_message(msg_id, data)
+    msgs, stats = ant.decode_messages(wire + ant.reset_system())
+    # either a typed message or a counted short/extended error; the next message still comes
+    assert msgs[-1].raw == ant.reset_system()
+    assert len(msgs) + stats.errors["short"] + stats.errors["extended"] == 2
+    if len(msgs) == 2:
+        assert msgs[0].raw == wire

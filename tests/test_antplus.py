@@ -126,6 +126,7 @@ def test_request_encoders():
     assert ap.custom_parameter_update(ap.PARAM_ALPHA, 65.29) == bytes.fromhex(
         "01 bc 01 64 f6 09 00 ff")
     assert ap.request_page(0x51, 1) == bytes.fromhex("46 ff ff ff ff 01 51 01")
+    assert ap.request_page(0x02, 2, descriptor1=0x01) == bytes.fromhex("46 ff ff 01 ff 02 02 01")
 
 
 # --- the calculator ------------------------------------------------------------------------

@@ -112,7 +112,7 @@ def test_signal_stops_cleanly_and_completes_the_capture(server, tmp_path, sig):
     cap = tmp_path / "ride.bin"
     proc = subprocess.Popen(
         [sys.executable, "-m", "pedalcal.gateway.cli", "monitor", server.path, "--json",
-         "--capture", str(cap), "--duration", "60"],
+         "--capture", str(cap), "--mcap", str(tmp_path / "ride.mcap"), "--duration", "60"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path)
     try:
         # samples are flowing; they sit in the capture's buffer (flushed once a second)
@@ -129,3 +129,58 @@ def test_signal_stops_cleanly_and_completes_the_capture(server, tmp_path, sig):
     cap_frames = decode_capture(cap.read_bytes()).stats.frames
     assert cap_frames == data["frames"]  # every byte read was written out
     assert cap_frames["sample"] >= 1
+    # the MCAP log was finished too: it has its summary section, and every sample
+    from mcap.reader import make_reader
+
+    from pedalcal.gateway.inputs import read_recording
+
+    with open(tmp_path / "ride.mcap", "rb") as f:
+        assert make_reader(f).get_summary() is not None
+    assert len(read_recording(tmp_path / "ride.mcap").table) == data["frames"]["sample"]
+
+
+def test_monitor_across_an_unplug_counts_the_gap(server, tmp_path, capsys):
+    import threading
+
+    from pedalcal.gateway.cli_monitor import run_monitor
+
+    cap = tmp_path / "ride.bin"
+    stop = threading.Event()
+    result = {}
+
+    def monitor():
+        result["code"] = run_monitor(server.path, json_out=True, capture=cap, stop_event=stop)
+
+    t = threading.Thread(target=monitor)
+    t.start()
+    try:
+        _wait_until(lambda: server.bytes_received > 0 and cap.exists(), 5)  # it is connected
+        _wait_until(lambda: server.bytes_sent > 4000, 5)
+        server.unplug()
+        t_unplug = server.meter.t_true_s
+        _wait_until(lambda: server.meter.t_true_s > t_unplug + 0.5, 10)  # the unit runs on
+        heard = server.bytes_received
+        server.replug()
+        # the monitor reopened the port: it asks for INFO again; then it reads samples
+        _wait_until(lambda: server.bytes_received > heard, 10)
+        sent = server.bytes_sent
+        _wait_until(lambda: server.bytes_sent > sent + 2000, 10)
+    finally:
+        stop.set()
+        t.join(10)
+    assert result["code"] == 0
+    data = json.loads(capsys.readouterr().out)
+    on_file = decode_capture(cap.read_bytes()).stats
+    assert data["lost_samples"] == on_file.lost_samples > 0  # the gap, seen in the file too
+    assert data["frames"]["sample"] == on_file.frames["sample"]
+
+
+def _wait_until(predicate, timeout_s):
+    """Poll a condition of another process/thread's making, with a deadline."""
+    import threading
+
+    tick = threading.Event()
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, "timed out"
+        tick.wait(0.02)

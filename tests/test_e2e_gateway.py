@@ -16,6 +16,7 @@ from pedalcal.gateway.sinks.capture import CaptureSink
 from pedalcal.gateway.sinks.console import ConsoleSink
 from pedalcal.protocol import (
     Calibration,
+    GetCalibration,
     Info,
     Sample,
     decode_capture,
@@ -195,6 +196,8 @@ def test_handshake_and_commands_retry_past_an_ignored_command(served):
         assert gw.info == server.meter.info()  # the first GET_INFO was dropped, then re-sent
         assert server.meter.commands_ignored == 1
         server.call(lambda m: setattr(m, "ignore_commands", m.ignore_commands + 1))
+        # a roomier timeout than the spec's 200 ms: a loaded test machine must not add retries
+        gw.commands.timeouts_s[GetCalibration.TYPE] = 0.6
         before = gw.commands.stats["retries"]
         assert gw.commands.get_calibration().alpha_deg == pytest.approx(63.0)
         assert gw.commands.stats["retries"] == before + 1

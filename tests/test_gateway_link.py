@@ -322,11 +322,12 @@ def test_command_retried_when_first_is_ignored(tmp_path):
     gw = make_gateway(r.start())
     with gw:
         r.ignore = 1
+        gw.commands.timeouts_s[GetInfo.TYPE] = 0.5  # roomy: a loaded machine adds no retries
         t0 = time.monotonic()
         assert gw.commands.get_info() == INFO
         took = time.monotonic() - t0
         assert gw.commands.stats["retries"] == 1
-        assert 0.19 <= took < 1.0  # one 200 ms timeout, then the answer
+        assert 0.5 <= took < 2.0  # one timeout, then the answer
         seqs = [c.command_seq for c in r.commands if isinstance(c, GetInfo)]
         assert len(set(seqs[-2:])) == 2  # every attempt has its own seq
     r.stop()

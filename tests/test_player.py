@@ -16,7 +16,13 @@ import serial
 from pedalcal.gateway.cli import main
 from pedalcal.gateway.sinks.mcap import McapSink
 from pedalcal.protocol import Info, Sample, Status, encode
-from pedalcal.replay.player import Playback, load_playback, nominal_playback, play
+from pedalcal.replay.player import (
+    Playback,
+    PtyEndpoint,
+    load_playback,
+    nominal_playback,
+    play,
+)
 
 
 def capture(n: int, rate_hz: int = 100) -> bytes:
@@ -125,8 +131,10 @@ def test_replay_serves_a_pty_with_the_recorded_bytes_and_timing(tmp_path):
     try:
         pty_path = proc.stdout.readline().strip()
         assert pty_path.startswith("/dev/pts/"), proc.stderr.read()
-        with serial.Serial(pty_path, timeout=0.2) as ser:
+        with serial.Serial(pty_path, timeout=0.2, write_timeout=5) as ser:
             t0 = time.monotonic()
+            # a consumer's commands go nowhere, but never block it
+            assert ser.write(b"\x08\x01\x81\x09\x00" * 4000) == 20000
             got = read_until(ser, len(data), timeout_s=20)
             elapsed = time.monotonic() - t0
         assert got == data
@@ -192,3 +200,38 @@ def test_replay_bad_inputs(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["replay", str(tmp_path / "e.bin"), "--port", "/nonexistent/tty"])
     assert exc.value.code == 2  # the empty input is found before the port is opened
+
+
+def test_hardware_in_the_loop_the_gateway_records_the_same_ride(tmp_path):
+    gateway_mod = pytest.importorskip("pedalcal.gateway.gateway")
+    from pedalcal.gateway.inputs import recording_from_bytes
+    from pedalcal.gateway.sinks.mcap import read_mcap
+
+    data = capture(600)
+    src = tmp_path / "c.bin"
+    src.write_bytes(data)
+    endpoint = PtyEndpoint()
+    path = endpoint.open()
+    played = threading.Event()
+
+    def serve():
+        if endpoint.wait_for_reader(timeout_s=20):
+            play(load_playback(src), endpoint.write, speed=20)
+            played.set()
+
+    player = threading.Thread(target=serve, daemon=True)
+    player.start()
+    out = tmp_path / "again.mcap"
+    gw = gateway_mod.Gateway(path, listeners=[McapSink(out)])
+    gw.start(hello_timeout_s=0)
+    try:
+        assert gw.wait_for(lambda: gw.decoder.stats.frames["sample"] >= 600, 20)
+    finally:
+        gw.stop()
+        player.join(5)
+        endpoint.close()
+    assert played.is_set()
+    again = read_mcap(out)
+    ref = recording_from_bytes(data)
+    np.testing.assert_array_equal(again.table, ref.table)
+    assert again.info == ref.info

@@ -20,6 +20,7 @@ from pedalcal.gateway.sinks.rerun import (
     RerunSink,
     Selection,
     derive,
+    log_estimate_to_rerun,
     log_recording_to_rerun,
     parse_rerun_mode,
 )
@@ -286,3 +287,27 @@ def test_a_viewer_that_cannot_open_a_window_is_noticed_quickly(monkeypatch):
     sink.on_message(Sample(1, 10, 0, 0, 0, 0, 0, 0, 0, 0, 0), 1.0)
     sink.stop()
     assert len(lines) == 1
+
+
+def test_an_estimate_result_goes_out_per_window(tmp_path):
+    from types import SimpleNamespace as NS
+
+    n = 3000
+    t = np.arange(n) * 0.01
+    table = table_from_columns(t_s=t, seq=np.arange(n), fb1_kgf=np.full(n, 10.0),
+                               wz_dps=np.full(n, 540.0))
+    result = NS(alpha_deg=90.0, sigma_deg=0.4, method="robust",
+                geometry=NS(crank_length_mm=170.0), warnings=["one cadence only"],
+                windows=[NS(start_s=0.0, end_s=10.0, alpha_deg=89.5),
+                         NS(start_s=10.0, end_s=20.0, alpha_deg=None),
+                         NS(start_s=20.0, end_s=30.0, alpha_deg=90.5)])
+    path = tmp_path / "estimate.rrd"
+    assert log_estimate_to_rerun(table, result, f"save={path}")
+    np.testing.assert_allclose(device_times_s(path, "/alpha/estimate_deg"), [5.0, 25.0])
+    alpha = [v[0] for v in column(path, "/alpha/estimate_deg", "Scalars:scalars")]
+    lower = [v[0] for v in column(path, "/alpha/lower_deg", "Scalars:scalars")]
+    assert alpha == pytest.approx([89.5, 90.5]) and lower == pytest.approx([89.1, 90.1])
+    power = np.array([v[0] for v in column(path, "/power_w", "Scalars:scalars")])
+    assert power == pytest.approx(2 * 98.0665 * 3 * np.pi * 0.170)  # the result's R
+    texts = [v[0] for v in column(path, "/events", "TextLog:text")]
+    assert texts[0] == "one cadence only" and "robust" in texts[1]

@@ -690,3 +690,51 @@ def log_recording_to_rerun(
     finally:
         sink.stop()
     return sink.enabled
+
+
+def log_estimate_to_rerun(table: np.ndarray, result: Any, mode: str | Path, *,
+                          selection: np.ndarray | None = None,
+                          announce: Callable[[str], None] | None = None) -> bool:
+    """``estimate --rerun MODE``: a recording and its :class:`EstimateResult` in bulk.
+
+    α over time is drawn per window (at each window's centre, its α with the
+    result's σ as the band; the overall α when no window has one); F_T, F_N
+    and power use the result's α and crank length; the result's warnings go
+    to the event log.
+
+    Parameters
+    ----------
+    table : ndarray, shape (n,), dtype TABLE_DTYPE
+    result : EstimateResult
+        From :func:`pedalcal.estimator.estimate`.
+    mode : str or Path
+        A ``--rerun`` mode or a ``.rrd`` path.
+    selection : ndarray of bool, shape (n,), optional
+        The samples the estimator used; default: the paper's thresholds here.
+
+    Returns
+    -------
+    bool
+        False when no viewer was available (one line was announced).
+    """
+    alpha = float(result.alpha_deg)
+    geometry = getattr(result, "geometry", None)
+    crank_mm = float(getattr(geometry, "crank_length_mm", 175.0) or 175.0)
+    sigma = getattr(result, "sigma_deg", None)
+    windows = [w for w in getattr(result, "windows", []) if w.alpha_deg is not None]
+    if windows:
+        t_s = [0.5 * (w.start_s + w.end_s) for w in windows]
+        track = [float(w.alpha_deg) for w in windows]
+    else:
+        t0 = float(table["t_s"][0]) if len(table) else 0.0
+        t1 = float(table["t_s"][-1]) if len(table) else 0.0
+        t_s, track = [t0, t1], [alpha, alpha]
+    sigmas = [sigma] * len(t_s)
+    events = [(0.0, "warning", w) for w in getattr(result, "warnings", [])]
+    events.append((float(table["t_s"][-1]) if len(table) else 0.0, "info",
+                   f"{result.method}: α = {alpha:.2f}°"
+                   + (f" ± {sigma:.2f}°" if sigma is not None else "")))
+    return log_recording_to_rerun(
+        table, mode, alpha_deg=alpha, crank_length_mm=crank_mm, selection=selection,
+        alpha_t_s=t_s, alpha_track_deg=track, alpha_sigma_deg=sigmas, events=events,
+        announce=announce)
