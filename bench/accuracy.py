@@ -79,12 +79,17 @@ def cut_at_riding(table: np.ndarray, minutes: float) -> np.ndarray:
     return table[:n]
 
 
+FALSE_JUMPS: dict[str, int] = {}
+
+
 def evaluate(table: np.ndarray, unit: UnitParams, method: str) -> tuple[float, float | None]:
     geo = Geometry(unit.beta_deg, unit.crank_length_mm, unit.imu_offset_mm)
     try:
         res = estimate(table, geo, method=method)
     except NoUsableData:
         return math.nan, None
+    if res.details.get("jumps"):  # no simulated ride here has a knock
+        FALSE_JUMPS[method] = FALSE_JUMPS.get(method, 0) + 1
     return wrap_deg(res.alpha_deg - unit.alpha_deg), res.sigma_deg
 
 
@@ -180,7 +185,9 @@ def main(argv: list[str] | None = None) -> int:
           "paper: spread of the window estimates / √windows).\n\n"
           f"{table}\n\n"
           "Targets (robust): max |error| ≤ 0.05° after 20 min and ≤ 0.1° after 10 min; "
-          "paper's method within 0.15° on its own setting.\n\n"
+          "paper's method within 0.15° on its own setting. Changes of α flagged on these "
+          f"rides, none of which has a knock: {FALSE_JUMPS.get('robust', 0)} of "
+          f"{sum(len(v[0]) for k, v in results.items() if k[0] == 'robust')} estimates.\n\n"
           f"`bench/accuracy.py{' --quick' if args.quick else ''}`, {took:.0f} s.")
     print(table)
     if not args.no_write:

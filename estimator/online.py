@@ -163,11 +163,12 @@ def _add_row(st: OnlineState, z: complex, y: complex, t_end: float, p: RobustPar
             e = y - fit.b - cz
             d = -(e * cz.conjugate()).imag / acz2  # angle innovation, rad
             sd = math.sqrt(fit.s2 / acz2)
-            u = max(-p.cusum_clip, min(p.cusum_clip, d / sd)) if sd > 0 else 0.0
-            kap = max(0.5 * p.jump_min_deg * DEG / sd, 0.75) if sd > 0 else 0.75
+            u = d / sd if sd > 0 else 0.0
+            kap = max(0.5 * p.jump_min_deg * DEG / sd, 0.75) if sd > 0 else math.inf
+            # each revolution adds at most cusum_clip: one wild revolution is no jump
             gp, gn, sp, sn = st.cusum
-            gp = max(0.0, gp + u - kap)
-            gn = max(0.0, gn - u - kap)
+            gp = max(0.0, gp + min(u - kap, p.cusum_clip))
+            gn = max(0.0, gn + min(-u - kap, p.cusum_clip))
             sp = idx + 1 if gp == 0.0 else sp
             sn = idx + 1 if gn == 0.0 else sn
             st.cusum = (gp, gn, sp, sn)

@@ -42,7 +42,8 @@ class RobustParams:
     bias_prior_g : 1σ of the accelerometer bias assumed before any data [0.05 G]
     forget_revs : time constant of exponential forgetting, revolutions [None: off]
     jump_min_deg : smallest change of α the detector is tuned to [1°]
-    cusum_h, cusum_clip : CUSUM threshold and clip, in σ of one revolution [10, 4]
+    cusum_h, cusum_clip : CUSUM threshold, and the most one revolution adds to it,
+        in σ of one revolution [16, 4]: at least 4 revolutions beyond the reference
     settle_revs : revolutions after a start or reset before detection runs [60]
     ring_revs : recent revolutions kept to refit from a change point [1024]
     huber_k : revolutions whose residual exceeds this many σ get weight k/|r|
@@ -58,7 +59,7 @@ class RobustParams:
     bias_prior_g: float = 0.05
     forget_revs: float | None = None
     jump_min_deg: float = 1.0
-    cusum_h: float = 10.0
+    cusum_h: float = 16.0
     cusum_clip: float = 4.0
     settle_revs: int = 60
     ring_revs: int = 1024

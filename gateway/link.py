@@ -72,8 +72,10 @@ class SerialLink:
                 )
                 port.open()
                 self._inexact = type(port).__module__.endswith("protocol_socket")
+                # read a plain POSIX tty directly (not spy:// and the like, which log reads)
                 fd = getattr(port, "fd", None)
-                self._fd = fd if isinstance(fd, int) and os.name == "posix" else None
+                plain = os.name == "posix" and type(port).read is _posix_read()
+                self._fd = fd if isinstance(fd, int) and plain else None
             except (serial.SerialException, OSError, ValueError) as exc:
                 raise LinkError(f"cannot open {self.url}: {_reason(exc)}") from None
             self._port = port
@@ -113,6 +115,8 @@ class SerialLink:
                 if not ready:
                     return b""
                 data = os.read(fd, 65536)
+            except (BlockingIOError, InterruptedError):
+                return b""  # woken without data after all
             except (OSError, ValueError) as exc:
                 raise LinkLost(f"lost {self.url}: {_reason(exc)}") from None
             if not data:
@@ -153,6 +157,14 @@ class SerialLink:
                 port.flush()
             except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
                 raise LinkLost(f"cannot write to {self.url}: {_reason(exc)}") from None
+
+
+def _posix_read():
+    try:
+        from serial.serialposix import Serial
+    except ImportError:  # not on POSIX
+        return None
+    return Serial.read
 
 
 def _reason(exc: BaseException) -> str:

@@ -114,8 +114,8 @@ def test_sink_follows_the_recording(sim):
     """The live listener on the same samples gives the batch answer."""
     from pedalcal.estimator import Geometry, estimate
     from pedalcal.gateway.dispatch import Dispatcher, Listener
-    from pedalcal.protocol import StreamDecoder
     from pedalcal.gateway.sinks.estimator import EstimatorSink
+    from pedalcal.protocol import StreamDecoder
 
     class Gw:
         calibration = None

@@ -24,10 +24,11 @@ from pedalcal.estimator import (
     delta_deg,
     estimate,
     initial_state,
+    paper,
+    power,
     step,
     wrap_deg,
 )
-from pedalcal.estimator import paper, power
 from pedalcal.estimator.geometry import alpha_est_from_alpha
 from pedalcal.estimator.revolutions import revolutions
 from pedalcal.protocol import table_from_columns

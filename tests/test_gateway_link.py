@@ -403,8 +403,11 @@ def _send_run(unit, first, n, t0_us=0):
                        for i in range(n)))
 
 
-def test_unplug_reconnects_and_counts_the_gap(unit, tmp_path):
+@pytest.mark.parametrize("scheme", ["", "spy://"])  # spy:// reads through pyserial's read()
+def test_unplug_reconnects_and_counts_the_gap(unit, tmp_path, scheme):
     path = unit.start()
+    if scheme:
+        path = f"{scheme}{path}?file={tmp_path / 'spy.txt'}"
     rec = Recorder()
     cap = CaptureSink(tmp_path / "c.bin")
     gw = make_gateway(path, rec, cap)

@@ -283,6 +283,21 @@ def test_bad_files_are_clear_input_errors(tmp_path):
         read_mcap(tmp_path / "missing.mcap")
 
 
+def test_blocks_fill_up_and_a_chunk_waits_for_flush_s(tmp_path):
+    path = tmp_path / "blocks.mcap"
+    sink = McapSink(path, flush_s=1000.0)  # no time-based flush during this test
+    sink.open()
+    dec = StreamDecoder()
+    for i in range(95):
+        (msg,) = dec.feed(encode(Sample(i, i * 10_000, i, 0, 0, 0, 1000, 0, 0, 0, 0)))
+        sink.on_message(msg, 100.0 + i * 0.01)
+    sink.stop()
+    summary, msgs, _ = read_all(path)
+    sizes = [len(json.loads(m.data)["seq"]) for _, c, m in msgs if c.topic == SAMPLES_TOPIC]
+    assert sizes == [10] * 9 + [5]
+    assert len(summary.chunk_indexes) == 1
+
+
 def test_an_unwritable_path_is_a_usage_error(tmp_path):
     sink = McapSink(tmp_path / "no" / "such" / "dir" / "run.mcap")
     (tmp_path / "no").write_text("a file, not a folder")

@@ -335,6 +335,8 @@ class McapSink(Listener):
             if not self._ready():
                 return
             if isinstance(message, Sample):
+                if self._dirty_since is None:
+                    self._dirty_since = time.monotonic()  # the block waits at most flush_s
                 self._block.append((message, t_host_s))
                 if len(self._block) >= self.block_samples:
                     self._write_block()
@@ -448,10 +450,9 @@ class McapSink(Listener):
         self._write_json(SAMPLES_TOPIC, SAMPLES_SCHEMA, block[-1][1], body)
 
     def _maybe_flush(self, force: bool = False) -> None:
-        if self._dirty_since is None and not self._block:
-            return
-        since = self._dirty_since if self._dirty_since is not None else 0.0
-        if force or time.monotonic() - since >= self.flush_s:
+        if self._dirty_since is None and not force:
+            return  # nothing waiting
+        if force or time.monotonic() - self._dirty_since >= self.flush_s:
             if self._block:
                 self._write_block()
             self._writer.flush()  # closes the chunk and flushes the Python file
@@ -463,8 +464,6 @@ class McapSink(Listener):
             with self._lock:
                 if self._closed:
                     return
-                if self._block and self._dirty_since is None:
-                    self._dirty_since = time.monotonic()
                 self._maybe_flush()
 
 

@@ -1,0 +1,75 @@
+"""The estimators on the fake meter's physics (pedalcal.replay.physics), a few rides."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pedalcal.estimator import Geometry, OnlineEstimator, estimate, wrap_deg
+from pedalcal.replay.physics import UnitParams, simulate_ride
+from pedalcal.replay.profiles import RIDES_DIR, RideProfile, load_profile, synthetic_profile
+
+
+def unit_with_errors(seed: int, **kw) -> UnitParams:
+    rng = np.random.default_rng(seed)
+    return UnitParams.random(
+        rng, beta_deg=float(rng.uniform(-3, 3)), crank_length_mm=float(rng.uniform(165, 175)),
+        imu_offset_mm=float(rng.uniform(6, 14)),
+        gyro_bias_dps=tuple(float(v) for v in rng.uniform(-0.5, 0.5, 3)),
+        gyro_scale=float(rng.uniform(0.99, 1.01)),
+        gauge_zero_kgf=tuple(float(v) for v in rng.uniform(-0.5, 0.5, 2)),
+        vibration_g_rms=float(rng.uniform(0.0, 0.1)), **kw)
+
+
+def geometry(u: UnitParams) -> Geometry:
+    return Geometry(u.beta_deg, u.crank_length_mm, u.imu_offset_mm)
+
+
+def part(profile: RideProfile, t0: float, t1: float) -> RideProfile:
+    m = (profile.t_s >= t0) & (profile.t_s <= t1)
+    return RideProfile(profile.t_s[m] - t0, profile.cadence_rpm[m], profile.power_w[m],
+                       profile.speed_mps[m], profile.grade_pct[m], profile.standing[m])
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_robust_on_a_real_road_profile(seed):
+    road = load_profile(RIDES_DIR / "vector-road-78min.csv")
+    unit = unit_with_errors(seed)
+    sim = simulate_ride(unit, part(road, 900, 1560), seed=seed)
+    res = estimate(sim.table, geometry(unit))
+    e = wrap_deg(res.alpha_deg - unit.alpha_deg)
+    assert res.sigma_deg is not None
+    assert abs(e) < 3 * res.sigma_deg
+    assert abs(e) < 0.1
+    assert res.accel_bias_g[0] == pytest.approx(unit.accel_bias_g[0], abs=0.01)
+    assert res.details["jumps"] == []
+
+
+def test_paper_method_on_steady_blocks():
+    unit = UnitParams(alpha_deg=65.19, beta_deg=0.24)
+    prof = synthetic_profile([("steady", 300, r, 220) for r in (82, 90, 86, 78)], seed=0,
+                             jitter=False)
+    sim = simulate_ride(unit, prof, seed=1, lean=False)
+    res = estimate(sim.table, geometry(unit), method="paper")
+    assert abs(wrap_deg(res.alpha_deg - 65.19)) < 0.15
+    assert len(res.windows) == 4
+
+
+def test_online_flags_a_knock_in_the_simulator():
+    prof = synthetic_profile([("ramp", 200, 75, 95, 180, 260), ("ramp", 200, 95, 80, 260, 200),
+                              ("steady", 200, 88, 230)], seed=5)
+    unit = unit_with_errors(7, alpha_deg=-40.0)
+    knocked = unit.with_(alpha_deg=-38.0)  # same sensor, turned 2° on the spindle
+    first = simulate_ride(unit, prof, seed=1).table
+    second = simulate_ride(knocked, part(prof, 300, 500), seed=2).table.copy()
+    second["t_s"] += first["t_s"][-1] + 0.01
+    table = np.concatenate([first, second])
+    est = OnlineEstimator(geometry(unit))
+    flagged = []
+    for i in range(0, len(table), 25):
+        e = est.update(table[i:i + 25])
+        if e.jump:
+            flagged.append(e.t_device_s)
+    t_knock = float(first["t_s"][-1])
+    assert len(flagged) == 1 and t_knock < flagged[0] < t_knock + 30
+    assert abs(wrap_deg(e.alpha_deg - (-38.0))) < 0.2  # 200 s of riding after the knock
