@@ -10,7 +10,7 @@ positive mean F_T, and the β/δ correction of eqs. 2 and 10.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -204,3 +204,132 @@ def mean_ft(fb_mean: tuple[float, float], alpha_deg: float) -> float:
     """Mean F_T (eq. 3) from the mean gauge forces at ``alpha_deg``."""
     a = math.radians(alpha_deg)
     return math.sin(a) * fb_mean[0] + math.cos(a) * fb_mean[1]
+
+
+@dataclass(frozen=True)
+class PaperOnlineState:
+    """State of :func:`paper_step`: filter memory, selection memory, window sums.
+
+    Bounded: the rate history covers T_ω; finished windows are kept as running
+    sums of their α_est (the mean ± std of Table I), not as a list.
+    """
+
+    zi: np.ndarray | None = None  # sosfilt state, (sections, 5 signals, 2)
+    last_t: float = float("nan")
+    last_omega: float = float("nan")
+    hist_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    hist_w: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    run_start: float = -math.inf
+    t0: float = float("nan")
+    window: int = 0
+    sums: tuple[float, float, float, float, int] = (0.0, 0.0, 0.0, 0.0, 0)
+    done_n: int = 0
+    done_sum: float = 0.0
+    done_sumsq: float = 0.0
+    done_ref: float | None = None
+
+
+def paper_step(state: PaperOnlineState, chunk: np.ndarray, p: PaperParams | None = None,
+               rate_hz: float = 100.0) -> tuple[PaperOnlineState, dict]:
+    """The paper's method online: causal 2 Hz filter, backward-difference ω̇,
+    the selection of section III-A and per-window α_est, chunk by chunk.
+
+    Parameters
+    ----------
+    state : PaperOnlineState
+    chunk : ndarray, dtype TABLE_DTYPE
+    p : PaperParams
+    rate_hz : float
+        Sample rate the filter is designed for.
+
+    Returns
+    -------
+    state : PaperOnlineState
+    summary : dict
+        ``windows`` (finished, with α_est), ``mean_deg``/``std_deg`` over them
+        (Table I; uncorrected α_est), ``current_deg`` (the window in progress).
+    """
+    from scipy import signal
+
+    p = p or PaperParams()
+    if len(chunk) == 0:
+        return state, _paper_summary(state)
+    sos = signal.butter(p.filter_order, p.lowpass_hz, fs=rate_hz, output="sos")
+    t = chunk["t_s"].astype(float)
+    raw = np.vstack([np.deg2rad(chunk["wz_dps"]), chunk["ax_g"] * G_MPS2,
+                     chunk["ay_g"] * G_MPS2, chunk["fb1_kgf"] * G_MPS2,
+                     chunk["fb2_kgf"] * G_MPS2])
+    zi = state.zi if state.zi is not None else _initial(sos, raw)
+    f, zf = signal.sosfilt(sos, raw, axis=-1, zi=zi)
+    omega = f[0]
+    prev_w = np.concatenate(([state.last_omega], omega[:-1]))
+    prev_t = np.concatenate(([state.last_t], t[:-1]))
+    with np.errstate(invalid="ignore"):
+        omega_dot = np.where(np.isfinite(prev_w), (omega - prev_w) / (t - prev_t), 0.0)
+    # mean ω̇ over T_ω from the rate history (eq. 11)
+    ht = np.concatenate((state.hist_t, t))
+    hw = np.concatenate((state.hist_w, omega))
+    t0 = t[0] if math.isnan(state.t0) else state.t0
+    back = np.interp(t - p.t_omega_s, ht, hw)
+    avg = (omega - back) / p.t_omega_s
+    have_hist = t - t0 >= p.t_omega_s
+    nominal = 1.0 / rate_hz
+    gap = (t - prev_t) > 5 * nominal
+    ok = (omega > p.omega_min_rad_s) & (np.abs(omega_dot) < p.omega_dot_max) \
+        & (np.abs(avg) < p.omega_dot_avg_max) & have_hist & ~gap
+    prev_ok = np.concatenate(([state.run_start > -math.inf], ok[:-1]))
+    starts = np.where(ok & ~prev_ok, t, -math.inf)
+    if ok[0] and prev_ok[0]:
+        starts[0] = state.run_start  # the run goes on from the previous chunk
+    run_start = np.maximum.accumulate(starts)
+    sel = ok & (t - run_start >= p.t_hold_s)
+    keep = ht >= t[-1] - p.t_omega_s - 2 * nominal
+
+    win = np.floor((t - t0) / p.window_s).astype(np.int64)
+    st = state
+    sums = list(st.sums)
+    done = [st.done_n, st.done_sum, st.done_sumsq, st.done_ref]
+    finished = []
+    cur = st.window
+    for k in np.unique(win):
+        if k != cur:
+            _close(sums, done, finished, cur)
+            sums = [0.0, 0.0, 0.0, 0.0, 0]
+            cur = int(k)
+        m = sel & (win == k)
+        sums[0] += float(f[1][m].sum())
+        sums[1] += float(f[2][m].sum())
+        sums[2] += float(f[3][m].sum())
+        sums[3] += float(f[4][m].sum())
+        sums[4] += int(m.sum())
+    new = PaperOnlineState(zf, float(t[-1]), float(omega[-1]), ht[keep], hw[keep],
+                           float(run_start[-1]) if ok[-1] else -math.inf, t0, cur,
+                           tuple(sums), done[0], done[1], done[2], done[3])
+    out = _paper_summary(new)
+    out["windows"] = finished
+    return new, out
+
+
+def _close(sums, done, finished, k) -> None:
+    if sums[4] == 0:
+        return
+    psi = alpha_est_closed_form(sums[0] / sums[4], sums[1] / sums[4])
+    if done[3] is None:
+        done[3] = psi
+    v = done[3] + (psi - done[3] + 180.0) % 360.0 - 180.0
+    done[0] += 1
+    done[1] += v
+    done[2] += v * v
+    finished.append({"window": k, "alpha_est_deg": psi, "used_samples": sums[4],
+                     "mean_fb_n": (sums[2] / sums[4], sums[3] / sums[4])})
+
+
+def _paper_summary(st: PaperOnlineState) -> dict:
+    n = st.done_n
+    mean = st.done_sum / n if n else None
+    std = math.sqrt(max(st.done_sumsq - n * mean * mean, 0.0) / (n - 1)) if n > 1 else None
+    cur = None
+    if st.sums[4]:
+        cur = alpha_est_closed_form(st.sums[0] / st.sums[4], st.sums[1] / st.sums[4])
+    return {"windows": [], "mean_deg": mean, "std_deg": std, "current_deg": cur,
+            "current_used_samples": st.sums[4]}

@@ -378,3 +378,19 @@ def test_paper_method_causal_filter_agrees():
     causal = estimate(table, GEO, method="paper", params=PaperParams(causal=True))
     assert abs(err(causal.alpha_deg, zero_phase.alpha_deg)) < 0.1
     assert abs(err(causal.alpha_deg, 65.19)) < 0.15
+
+
+def test_paper_online_step_matches_the_causal_batch():
+    table, _ = ride(duration_s=900, rpm=steady_blocks(900))
+    batch = estimate(table, GEO, method="paper", params=PaperParams(causal=True))
+    st = paper.PaperOnlineState()
+    seen = []
+    for i in range(0, len(table), 100):
+        st, out = paper.paper_step(st, table[i:i + 100])
+        seen += out["windows"]
+    assert [w["window"] for w in seen] == [0, 1]  # the third is still open
+    for w, b in zip(seen, batch.windows, strict=False):
+        assert abs(err(w["alpha_est_deg"], b.alpha_est_deg)) < 0.05
+        assert w["used_samples"] == pytest.approx(b.used_samples, rel=0.02)
+    assert out["current_deg"] is not None
+    assert abs(err(out["mean_deg"], alpha_est_from_alpha(65.19, GEO))) < 0.15

@@ -169,7 +169,9 @@ def test_live_sink_saves_every_series_events_and_blueprint(tmp_path):
     ft = np.array([v[0] for v in column(path, "/force/f_t_n", "Scalars:scalars")])
     assert ft[:100] == pytest.approx(98.0665)
     v = views(path)
-    assert v["Force in the crank frame (x = N, y = T)"] == "2D"
+    assert v["Force in the crank frame (→ N, ↑ T)"] == "2D"
+    arrow = column(path, "/force_vector", "Arrows2D:vectors")[0][0]
+    assert arrow == pytest.approx([0.0, -98.0665], abs=1e-4)  # F_T drawn upward
     assert v["Events"] == "TextLog"
     assert sum(kind == "TimeSeries" for kind in v.values()) == 7
     verify(path)
@@ -270,6 +272,8 @@ def test_serve_binds_localhost_only():
     finally:
         sink.stop()
     assert sink._web is None
+    # the web viewer went away with the sink, not just the `rerun` wrapper script
+    assert wait_until(lambda: not listening(web), 10)
 
 
 def test_a_viewer_that_cannot_open_a_window_is_noticed_quickly(monkeypatch):

@@ -3,7 +3,8 @@
 Entity paths (contract 4): ``/cadence_rpm``, ``/power_w``, ``/force/f_t_n``,
 ``/force/f_n_n``, ``/accel/a_x_g``, ``/accel/a_y_g``, ``/omega_rad_s``,
 ``/selection``, ``/alpha/estimate_deg``, ``/alpha/upper_deg``,
-``/alpha/lower_deg``, ``/force_vector`` (crank frame: x = N, y = T) and
+``/alpha/lower_deg``, ``/force_vector`` (crank frame, newtons: ``(F_N, −F_T)``,
+since Rerun's 2D views point y down and T should be drawn up) and
 ``/events`` (text log). Timeline ``device_time``: seconds of device time from
 the first sample (the table's ``t_s``, the estimator's ``t_device_s``); live
 rows also carry ``host_time``.
@@ -136,8 +137,10 @@ def blueprint(live: bool = False):
     )
     right = rrb.Vertical(
         series("Installation angle α ± σ (deg)", "/alpha"),
-        rrb.Spatial2DView(name="Force in the crank frame (x = N, y = T)", origin="/",
-                          contents=["/force_vector", "/crank_frame/**"]),
+        rrb.Spatial2DView(name="Force in the crank frame (→ N, ↑ T)", origin="/",
+                          contents=["/force_vector", "/crank_frame/**"],
+                          visual_bounds=rrb.VisualBounds2D(x_range=[-800.0, 800.0],
+                                                           y_range=[-800.0, 800.0])),
         rrb.TextLogView(name="Events", origin="/events"),
         row_shares=[2, 3, 2],
     )
@@ -153,7 +156,7 @@ def _log_styles(rec: Any) -> None:
                                        widths=1.0 if "upper" in entity or "lower" in entity
                                        else 1.5), static=True)
     # the crank frame's axes, 200 N long, as a reference for the force arrows
-    rec.log("/crank_frame", rr.Arrows2D(vectors=[[200.0, 0.0], [0.0, 200.0]],
+    rec.log("/crank_frame", rr.Arrows2D(vectors=[[200.0, 0.0], [0.0, -200.0]],
                                         labels=["N", "T"],
                                         colors=[(150, 150, 150), (150, 150, 150)]),
             static=True)
@@ -272,8 +275,9 @@ def _send_samples(rec: Any, times: list, d: _Derived, selection: np.ndarray | No
         _send(rec, entity, times, rr.Scalars.columns(scalars=values))
     if selection is not None:
         _send(rec, "/selection", times, rr.Scalars.columns(scalars=selection))
+    # Rerun's 2D views point y down: store (F_N, -F_T) so that T is drawn upward
     _send(rec, "/force_vector", times,
-          rr.Arrows2D.columns(vectors=np.column_stack([d.f_n_n, d.f_t_n])))
+          rr.Arrows2D.columns(vectors=np.column_stack([d.f_n_n, -d.f_t_n])))
 
 
 def _send_alpha(rec: Any, t_dev: np.ndarray, t_host: np.ndarray | None,
@@ -424,8 +428,7 @@ class RerunSink(Listener):
             if not _exits_within(proc, settle_s):
                 self._viewer = proc
                 return True
-        if proc.poll() is None:
-            proc.terminate()
+        _end_group(proc)
         self._disable("the Rerun viewer could not start (no display?); "
                       "continuing without plots (try --rerun save=FILE.rrd or serve)")
         return False
@@ -439,10 +442,12 @@ class RerunSink(Listener):
                           f"`rerun {url}`")
             return
         # the SDK's own web server binds 0.0.0.0: the CLI's can be held to localhost
+        # its own process group: the venv's `rerun` is a wrapper that runs the real binary
         self._web = subprocess.Popen(
             [exe, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
              str(self.web_port), url],
-            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            start_new_session=True)
         self.announce(f"Rerun web viewer at http://127.0.0.1:{self.web_port}/?url={url} "
                       f"(native: `rerun {url}`), localhost only")
 
@@ -461,11 +466,7 @@ class RerunSink(Listener):
                     self._disable(f"Rerun stream failed at the end ({exc})")
             self.rec = None
         if self._web is not None:
-            self._web.terminate()
-            try:
-                self._web.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self._web.kill()
+            _end_group(self._web)
             self._web = None
 
     def _disable(self, line: str) -> None:
@@ -580,6 +581,23 @@ class RerunSink(Listener):
             times = _times(np.array([self._last_t_device_s]), np.array([t_host_s]))
             self._guarded(lambda: _send(self.rec, "/events", times,
                                         rr.TextLog.columns(text=[text], level=[_level(level)])))
+
+
+def _end_group(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
+    """Stop a process we started in its own session, with whatever it started."""
+    import signal
+
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except (ProcessLookupError, PermissionError):
+            pass
+        if _exits_within(proc, timeout_s):
+            break
+    try:  # the group may outlive its leader by a moment
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
 
 
 def _exits_within(proc: subprocess.Popen, timeout_s: float) -> bool:
