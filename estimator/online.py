@@ -31,7 +31,7 @@ from .revolutions import RevCarry, revolutions
 from .robust import Fit, RobustParams, Stats, solve
 
 DEG = math.pi / 180.0
-_RING_COLS = 6  # zr, zi, yx, yy, t_end_s, row index
+_RING_COLS = 6  # zr, zi, yx, yy, noise weight, row index
 
 
 @dataclass(frozen=True)
@@ -135,8 +135,12 @@ def advance(state: OnlineState, chunk: np.ndarray, params: RobustParams | None =
         yx = rows["ax_g"].tolist()
         yy = rows["ay_g"].tolist()
         te = rows["t_end_s"].tolist()
+        v0 = p.vib_floor_g
+        wn = (v0 * v0 / (v0 * v0 + rows["vib_g"] ** 2)).tolist() if v0 > 0 \
+            else [1.0] * rows.size
         for k in range(rows.size):
-            jumped |= _add_row(st, complex(zr[k], zi[k]), complex(yx[k], yy[k]), te[k], p)
+            jumped |= _add_row(st, complex(zr[k], zi[k]), complex(yx[k], yy[k]), te[k], p,
+                               wn[k])
     return st, rows, jumped
 
 
@@ -145,16 +149,22 @@ def usable(rows: np.ndarray, p: RobustParams) -> np.ndarray:
     return (rows["turn_dps"] <= p.turn_max_dps) & (np.abs(rows["zi"]) <= p.omega_dot_max)
 
 
-def _add_row(st: OnlineState, z: complex, y: complex, t_end: float, p: RobustParams) -> bool:
-    """One revolution into the state (mutates ``st``, a private copy). True on a jump."""
+def _add_row(st: OnlineState, z: complex, y: complex, t_end: float, p: RobustParams,
+             w_noise: float = 1.0) -> bool:
+    """One revolution into the state (mutates ``st``, a private copy). True on a jump.
+
+    ``w_noise`` is the revolution's inverse relative noise variance (weighted
+    least squares); residuals below are standardised with it.
+    """
     jumped = False
     fit = st.fit
     idx = st.rows_total
-    weight = 1.0
+    weight = w_noise
     if fit is not None and st.since_reset >= p.settle_revs and p.huber_k > 0:
-        # Huber weight from the innovation against the fit so far (|e|² ~ 2·s²·χ²₂)
-        r = abs(y - fit.b - fit.c * z) / math.sqrt(2.0 * fit.s2) if fit.s2 > 0 else 0.0
-        weight = min(1.0, p.huber_k / r) if r > 0 else 1.0
+        # Huber weight from the innovation against the fit so far (|e|² ~ 2·s²/w·χ²₂)
+        r = abs(y - fit.b - fit.c * z) * math.sqrt(w_noise / (2.0 * fit.s2)) \
+            if fit.s2 > 0 else 0.0
+        weight *= min(1.0, p.huber_k / r) if r > 0 else 1.0
     if (fit is not None and st.since_reset >= p.settle_revs
             and fit.sigma_psi_deg < p.jump_min_deg / 4):
         cz = fit.c * z
@@ -162,7 +172,7 @@ def _add_row(st: OnlineState, z: complex, y: complex, t_end: float, p: RobustPar
         if acz2 > 0:
             e = y - fit.b - cz
             d = -(e * cz.conjugate()).imag / acz2  # angle innovation, rad
-            sd = math.sqrt(fit.s2 / acz2)
+            sd = math.sqrt(fit.s2 / (acz2 * w_noise))
             u = d / sd if sd > 0 else 0.0
             kap = max(0.5 * p.jump_min_deg * DEG / sd, 0.75) if sd > 0 else math.inf
             # each revolution adds at most cusum_clip: one wild revolution is no jump
@@ -173,23 +183,24 @@ def _add_row(st: OnlineState, z: complex, y: complex, t_end: float, p: RobustPar
             sn = idx + 1 if gn == 0.0 else sn
             st.cusum = (gp, gn, sp, sn)
             if gp > p.cusum_h or gn > p.cusum_h:
-                _ring_put(st, z, y, t_end, idx)
+                _ring_put(st, z, y, t_end, idx, w_noise)
                 st.rows_total += 1
                 _restart(st, sp if gp > p.cusum_h else sn, t_end, p)
                 return True
     forget = math.exp(-1.0 / p.forget_revs) if p.forget_revs else 1.0
     st.stats = st.stats.add(z, y, forget, weight)
-    _ring_put(st, z, y, t_end, idx)
+    _ring_put(st, z, y, t_end, idx, w_noise)
     st.rows_total += 1
     st.since_reset += 1
     st.fit = solve(st.stats, st.b0, st.lam_b)
     return jumped
 
 
-def _ring_put(st: OnlineState, z: complex, y: complex, t_end: float, idx: int) -> None:
+def _ring_put(st: OnlineState, z: complex, y: complex, t_end: float, idx: int,
+              weight: float = 1.0) -> None:
     cap = st.ring.shape[0]
     if cap:
-        st.ring[idx % cap] = (z.real, z.imag, y.real, y.imag, t_end, idx)
+        st.ring[idx % cap] = (z.real, z.imag, y.real, y.imag, weight, idx)
 
 
 def _restart(st: OnlineState, start_idx: int, t_end: float, p: RobustParams) -> None:
@@ -204,9 +215,9 @@ def _restart(st: OnlineState, start_idx: int, t_end: float, p: RobustParams) -> 
     ring = ring[np.argsort(ring[:, 5])]
     ring = ring[ring[:, 5] >= start_idx]
     forget = math.exp(-1.0 / p.forget_revs) if p.forget_revs else 1.0
-    for zr, zi, yx, yy, _, _ in ring.tolist():
-        st.stats = st.stats.add(complex(zr, zi), complex(yx, yy), forget)
-    st.since_reset = int(st.stats.n)
+    for zr, zi, yx, yy, w, _ in ring.tolist():
+        st.stats = st.stats.add(complex(zr, zi), complex(yx, yy), forget, w)
+    st.since_reset = int(len(ring))
     st.fit = solve(st.stats, st.b0, st.lam_b)
 
 

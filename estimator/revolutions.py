@@ -28,10 +28,12 @@ TWO_PI = 2.0 * np.pi
 #: One row per complete revolution: ``ax_g + i·ay_g`` the mean specific force
 #: (G), ``zr + i·zi`` the mean of ``−ω² + i·ω̇`` (rad²/s², rad/s²), ``m2`` the
 #: plain angle-weighted mean ω², ``turn_dps`` the rms rate about IMU x and y
-#: (the bike turning or rocking), ``weight_rad`` the measured angle (≈ 2π).
+#: (the bike turning or rocking), ``vib_g`` the rms high-frequency noise of a per
+#: axis (vibration), ``weight_rad`` the measured angle (≈ 2π).
 REV_DTYPE = np.dtype([
     ("t_start_s", "f8"), ("t_end_s", "f8"), ("ax_g", "f8"), ("ay_g", "f8"),
-    ("zr", "f8"), ("zi", "f8"), ("m2", "f8"), ("turn_dps", "f8"), ("weight_rad", "f8"),
+    ("zr", "f8"), ("zi", "f8"), ("m2", "f8"), ("turn_dps", "f8"), ("vib_g", "f8"),
+    ("weight_rad", "f8"),
     ("n_samples", "i8"),
 ])
 
@@ -46,7 +48,8 @@ _A = _E + 2 * _K                    # Σw·a (re, im), then Σw·ϑ^k·e^{iφ}·
 _W2 = _A + 2 + 2 * _K               # Σw·ω², then Σw·ϑ^k·e^{iφ}·ω² (re, im)
 _WD = _W2 + 1 + 2 * _K              # Σw·ω̇, then Σϑ^k·e^{iφ}·w·ω̇ (re, im)
 _XY = _WD + 1 + 2 * _K              # Σw·(wx² + wy²)
-_N_SUMS = _XY + 1
+_D2 = _XY + 1                       # Σw·|Δ²a|²/6 (high-frequency noise level)
+_N_SUMS = _D2 + 1
 
 
 @dataclass(frozen=True)
@@ -64,7 +67,7 @@ class RevCarry:
     pending: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))  # last raw samples
 
 
-def _moments(w, wdot, om2, ax, ay, ph, wxy2):
+def _moments(w, wdot, om2, ax, ay, ph, wxy2, d2):
     """Per-sample terms of the Gram matrices and projections, shape (_N_SUMS, n)."""
     vt = ph / TWO_PI - 0.5
     ep = np.exp(1j * ph)  # e^{+iφ}, the conjugate of the basis' e^{−iφ}
@@ -94,6 +97,7 @@ def _moments(w, wdot, om2, ax, ay, ph, wxy2):
     out[_W2] = w * om2
     out[_WD] = wdot
     out[_XY] = w * wxy2
+    out[_D2] = w * d2
     return out
 
 
@@ -198,6 +202,10 @@ def revolutions(t_s: np.ndarray, omega_rad_s: np.ndarray, ax_g: np.ndarray, ay_g
     om2_mid = value(xom * xom)
     wxy2 = xw2[j]
     ax, ay = xax[j], xay[j]
+    # second difference of a: vibration and noise, hardly any gravity (~(ωΔt)²·1 G)
+    has2 = cont & xcont[jm1]
+    d2 = np.where(has2, (xax[j] - 2 * xax[jm1] + xax[jm2]) ** 2
+                  + (xay[j] - 2 * xay[jm1] + xay[jm2]) ** 2, 0.0) / 6.0
 
     cont0 = bool(cont[0])
     # segment 0 continues the carry's revolution when cont[0]
@@ -222,7 +230,7 @@ def revolutions(t_s: np.ndarray, omega_rad_s: np.ndarray, ax_g: np.ndarray, ay_g
     # only samples inside a revolution carry weight; the others add nothing
     live = np.flatnonzero(cont)
     mom = _moments(w[live], wdot[live], om2_mid[live], ax_mid[live], ay_mid[live], ph[live],
-                   wxy2[live])
+                   wxy2[live], d2[live])
     run = np.flatnonzero(np.diff(gid, prepend=-1))
     uniq = gid[run]
     sums = np.zeros((run.size, _N_SUMS))
@@ -262,6 +270,7 @@ def revolutions(t_s: np.ndarray, omega_rad_s: np.ndarray, ax_g: np.ndarray, ay_g
         rows["zi"] = z.imag
         rows["m2"] = s[:, _W2] / s[:, _W]
         rows["turn_dps"] = np.sqrt(s[:, _XY] / s[:, _W])
+        rows["vib_g"] = np.sqrt(s[:, _D2] / s[:, _W])
         rows["weight_rad"] = s[:, _W]
         rows["n_samples"] = counts[idx]
         rows["t_start_s"] = t_first[idx]

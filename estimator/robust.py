@@ -46,6 +46,9 @@ class RobustParams:
         in σ of one revolution [16, 4]: at least 4 revolutions beyond the reference
     settle_revs : revolutions after a start or reset before detection runs [60]
     ring_revs : recent revolutions kept to refit from a change point [1024]
+    vib_floor_g : revolutions are weighted by v0²/(v0² + vib²), vib the rms
+        high-frequency noise of the revolution: road vibration grows with speed
+        [0.01 G; 0 turns the weighting off]
     huber_k : revolutions whose residual exceeds this many σ get weight k/|r|
         (a road bump, a sudden change of the bike's acceleration) [2.5]
     min_revs : fewer revolutions than this gives a warning [30]
@@ -63,6 +66,7 @@ class RobustParams:
     cusum_clip: float = 4.0
     settle_revs: int = 60
     ring_revs: int = 1024
+    vib_floor_g: float = 0.01
     huber_k: float = 2.5
     min_revs: int = 30
     sigma_warn_deg: float = 0.5
@@ -78,28 +82,30 @@ class Stats:
     s_y: complex = 0j
     s_zy: complex = 0j  # Σ conj(z)·y
     s_yy: float = 0.0
+    count: float = 0.0  # revolutions (forgotten like the rest), for the degrees of freedom
 
     def add(self, z: complex, y: complex, forget: float = 1.0, weight: float = 1.0) -> Stats:
         """Forget by ``forget`` then add one revolution with ``weight``."""
         f, w = forget, weight
         return Stats(f * self.n + w, f * self.s_z + w * z, f * self.s_zz + w * abs(z) ** 2,
                      f * self.s_y + w * y, f * self.s_zy + w * z.conjugate() * y,
-                     f * self.s_yy + w * abs(y) ** 2)
+                     f * self.s_yy + w * abs(y) ** 2, f * self.count + 1.0)
 
     @staticmethod
     def from_rows(z: np.ndarray, y: np.ndarray) -> Stats:
         """Sums over arrays of revolutions (no forgetting)."""
         return Stats(float(z.size), complex(z.sum()), float(np.sum(np.abs(z) ** 2)),
                      complex(y.sum()), complex(np.sum(np.conj(z) * y)),
-                     float(np.sum(np.abs(y) ** 2)))
+                     float(np.sum(np.abs(y) ** 2)), float(z.size))
 
 
 @dataclass(frozen=True)
 class Fit:
     """Solution of the regression.
 
-    b, c : complex, G and G/(rad/s)²; s2 : residual variance per axis, G²;
-    var_b, var_c : variance of each real component of b and c.
+    b, c : complex, G and G/(rad/s)²; s2 : residual variance per axis of a
+    revolution of unit weight, G²; var_b, var_c : variance of each real
+    component of b and c; n : revolutions.
     """
 
     b: complex
@@ -145,7 +151,7 @@ def solve(st: Stats, b0: complex = 0j, lam_b: float = 1.0 / 0.05 ** 2,
     n = st.n
     if n <= 0:
         return None
-    dof = 2.0 * n - 4.0
+    dof = 2.0 * (st.count if st.count > 0 else n) - 4.0
     s2 = G_DEFAULT_S2
     for _ in range(max(1, iterations)):
         lp = s2 * lam_b  # the prior as pseudo-revolutions
@@ -163,7 +169,7 @@ def solve(st: Stats, b0: complex = 0j, lam_b: float = 1.0 / 0.05 ** 2,
             s2 = max(rss / dof, 1e-14)
         var_c = s2 * nn / det
         var_b = s2 * st.s_zz / det
-    return Fit(b, c, s2, var_b, var_c, n)
+    return Fit(b, c, s2, var_b, var_c, st.count if st.count > 0 else n)
 
 
 def window_psi_deg(z: np.ndarray, y: np.ndarray, b: complex) -> float:

@@ -9,7 +9,7 @@ from typing import Annotated, Any
 
 import typer
 
-from .cli_monitor import AntOpt, BaudOpt, JsonOpt, PortArg
+from .cli_monitor import AntOpt, BaudOpt, DeviceOpt, JsonOpt, PortArg
 from .errors import DeviceError, UsageError
 
 device_app = typer.Typer(help="Talk to the unit: identity, stored calibration, zeroing.",
@@ -70,12 +70,18 @@ def with_unit(port: str, baud: int, action: Callable[[Any], Any]) -> Any:
         gw.stop()
 
 
-def _ant(action: str, port: str, baud: int, json_out: bool, **values: Any) -> None:
+def _ant(action: str, port: str, baud: int, json_out: bool, device: int = 0,
+         **values: Any) -> None:
     from . import cli_ant
 
-    code = cli_ant.device_ant(action, port, baud, json_out, **values)
+    code = cli_ant.device_ant(action, port, baud, json_out, device_number=device, **values)
     if code:
         raise typer.Exit(code)
+
+
+def _device_needs_ant(device: int, ant: bool) -> None:
+    if device and not ant:
+        raise UsageError("--device is an ANT device number: it goes with --ant")
 
 
 def _out(json_out: bool, data: dict, text: str) -> None:
@@ -84,10 +90,11 @@ def _out(json_out: bool, data: dict, text: str) -> None:
 
 @device_app.command("info")
 def info(port: PortArg, ant: AntOpt = False, baud: BaudOpt = 115200,
-         json_out: JsonOpt = False) -> None:
+         json_out: JsonOpt = False, device: DeviceOpt = 0) -> None:
     """The unit's identity: serial, model, hardware and firmware, sample rate."""
+    _device_needs_ant(device, ant)
     if ant:
-        return _ant("info", port, baud, json_out)
+        return _ant("info", port, baud, json_out, device)
     i = with_unit(port, baud, lambda gw: gw.commands.get_info())
     _out(json_out, info_dict(i), f"{i.model}  serial {i.serial:08X}  hw rev {i.hw_rev}  "
          f"firmware {i.firmware}  {i.rate_hz} Hz")
@@ -95,10 +102,11 @@ def info(port: PortArg, ant: AntOpt = False, baud: BaudOpt = 115200,
 
 @device_app.command("calibration")
 def calibration(port: PortArg, ant: AntOpt = False, baud: BaudOpt = 115200,
-                json_out: JsonOpt = False) -> None:
+                json_out: JsonOpt = False, device: DeviceOpt = 0) -> None:
     """What the unit has stored in flash: α, β, R, r, zero offsets."""
+    _device_needs_ant(device, ant)
     if ant:
-        return _ant("calibration", port, baud, json_out)
+        return _ant("calibration", port, baud, json_out, device)
     cal = with_unit(port, baud, lambda gw: gw.commands.get_calibration())
     _out(json_out, calibration_dict(cal), _calibration_text(cal))
 
@@ -149,12 +157,14 @@ def set_calibration(
     imu_offset: Annotated[float | None, typer.Option(
         "--imu-offset", help="r, millimetres.")] = None,
     ant: AntOpt = False, baud: BaudOpt = 115200, json_out: JsonOpt = False,
+    device: DeviceOpt = 0,
 ) -> None:
     """Write the given values to the unit's flash, read them back and verify."""
+    _device_needs_ant(device, ant)
     given = check_values({"alpha": alpha, "beta": beta, "crank_length": crank_length,
                           "imu_offset": imu_offset})
     if ant:
-        return _ant("set-calibration", port, baud, json_out, **given)
+        return _ant("set-calibration", port, baud, json_out, device, **given)
     back = with_unit(port, baud, lambda gw: write_and_verify(gw, given))
     data = calibration_dict(back)
     data["verified"] = True
@@ -163,10 +173,11 @@ def set_calibration(
 
 @device_app.command("zero")
 def zero(port: PortArg, ant: AntOpt = False, baud: BaudOpt = 115200,
-         json_out: JsonOpt = False) -> None:
+         json_out: JsonOpt = False, device: DeviceOpt = 0) -> None:
     """Zero the force gauges: pedal unloaded, crank still, for about 2 s."""
+    _device_needs_ant(device, ant)
     if ant:
-        return _ant("zero", port, baud, json_out)
+        return _ant("zero", port, baud, json_out, device)
     if not json_out:
         print("zeroing: keep the pedal unloaded and the crank still for 2 s ...",
               file=sys.stderr, flush=True)

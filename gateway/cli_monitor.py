@@ -23,6 +23,9 @@ AntOpt = Annotated[bool, typer.Option("--ant", help="The port is an ANT USB stic
 BaudOpt = Annotated[int, typer.Option(
     "--baud", help="Baud rate (the unit: 115200, 230400, 460800).")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="One JSON object on stdout at the end.")]
+DeviceOpt = Annotated[int, typer.Option(
+    "--device", help="With --ant: pair only with this ANT device number (0: any).", min=0,
+    max=0xFFFFF)]
 
 
 def register(app: typer.Typer) -> None:
@@ -67,13 +70,17 @@ def monitor(
     duration: Annotated[float | None, typer.Option(
         "--duration", help="Stop after this many seconds (default: Ctrl-C).")] = None,
     json_out: JsonOpt = False,
+    device: DeviceOpt = 0,
 ) -> None:
     """The live gateway: decode, power, online α, record; Ctrl-C or --duration ends it."""
     check_monitor_args(baud, duration, mcap, capture, rerun, ant)
+    if device and not ant:
+        raise UsageError("--device is an ANT device number: it goes with --ant")
     if ant:
         from . import cli_ant
 
-        code = cli_ant.monitor_ant(port, baud, duration, json_out, mcap, rerun, capture)
+        code = cli_ant.monitor_ant(port, baud, duration, json_out, mcap, rerun, capture,
+                                   device_number=device)
     else:
         code = run_monitor(port, baud=baud, duration_s=duration, json_out=json_out, mcap=mcap,
                            rerun=rerun, capture=capture)
@@ -101,12 +108,9 @@ def check_monitor_args(baud: int, duration: float | None, mcap: Path | None,
         if not parent.is_dir() or not os.access(parent, os.W_OK):
             raise UsageError(f"{opt} {path}: cannot write in {parent}")
     if rerun is not None:
-        mode = rerun.split("=", 1)[0]
-        if mode not in ("spawn", "connect", "serve", "save") or (
-                mode == "save" and not rerun.startswith("save=")) or (
-                mode in ("spawn", "serve") and "=" in rerun):
-            raise UsageError(f"--rerun {rerun}: expected spawn, connect[=URL], serve or "
-                             "save=FILE.rrd")
+        from .sinks.rerun import parse_rerun_mode
+
+        parse_rerun_mode(rerun)  # raises UsageError with the accepted forms
 
 
 def build_sinks(port: str, baud: int, mcap: Path | None, rerun: str | None,

@@ -165,10 +165,16 @@ def _write(meter, out: Path, duration_s: float) -> None:
     from pedalcal.replay.meter import capture_bytes, write_capture
 
     suffix = out.suffix.lower()
-    if suffix == ".mcap":
-        raise UsageError("simulate cannot write .mcap yet: write a .bin and use "
-                         "`pedalcal convert FILE.bin FILE.mcap`")
     try:
+        if suffix == ".mcap":
+            from .sinks.mcap import capture_to_mcap
+
+            data = capture_bytes(meter, duration_s)
+            capture_to_mcap(data, out, {"command": "simulate", "duration_s": duration_s,
+                                        "seed": meter.seed})
+            print(f"pedalcal simulate: {len(data)} bytes, {duration_s:g} s to {out}",
+                  file=sys.stderr)
+            return
         if suffix == ".bin":
             n = write_capture(meter, duration_s, out)
             print(f"pedalcal simulate: {n} bytes, {duration_s:g} s to {out}", file=sys.stderr)

@@ -31,6 +31,8 @@ def run(argv, capsys):
     (["device", "set-calibration", "loop://", "--alpha", "400"], "--alpha 400"),
     (["device", "set-calibration", "loop://", "--crank-length", "-5"], "--crank-length"),
     (["demo", "--duration", "-1"], "--duration"),
+    (["monitor", "loop://", "--device", "12345"], "goes with --ant"),
+    (["device", "info", "loop://", "--device", "7"], "goes with --ant"),
 ])
 def test_bad_usage_is_one_line_and_exit_2(argv, text, capsys):
     code, out, err = run(argv, capsys)

@@ -46,6 +46,21 @@ def test_ride_to_bin_and_csv(tmp_path):
     assert np.mean(table["wz_dps"]) > 300  # pedalling ~90 rpm
 
 
+def test_ride_to_mcap_reads_back_like_the_bin(tmp_path):
+    from mcap.reader import make_reader
+
+    bin_path, mcap_path = tmp_path / "ride.bin", tmp_path / "ride.mcap"
+    for path in (bin_path, mcap_path):
+        res = run("ride", "--out", str(path), "--duration", "5", "--seed", "4", "--start", "600")
+        assert res.returncode == 0, res.stderr
+    from_bin, from_mcap = read_recording(bin_path), read_recording(mcap_path)
+    assert len(from_mcap.table) == len(from_bin.table) == 501
+    np.testing.assert_array_equal(from_mcap.table, from_bin.table)
+    with open(mcap_path, "rb") as f:
+        topics = {ch.topic for ch in make_reader(f).get_summary().channels.values()}
+    assert any("raw" in t for t in topics) and any("sample" in t for t in topics)
+
+
 def test_static_to_csv_satisfies_eq_13(tmp_path):
     csv = tmp_path / "static.csv"
     res = run("static", "--out", str(csv), "--scenario", "still", "--alpha", "120",
@@ -62,7 +77,6 @@ def test_static_to_csv_satisfies_eq_13(tmp_path):
     (("ride",), "--pty"),
     (("ride", "--pty", "--out", "x.bin"), "either"),
     (("ride", "--out", "x.txt"), "extension"),
-    (("ride", "--out", "x.mcap"), "mcap"),
     (("ride", "--out", "x.bin", "--speed", "0"), "--speed"),
     (("ride", "--out", "x.bin", "--profile", "/no/such.csv"), "cannot read"),
     (("static", "--out", "x.bin", "--scenario", "dancing"), "scenario"),
