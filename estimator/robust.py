@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import cmath
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -83,20 +83,55 @@ class Stats:
     s_zy: complex = 0j  # Σ conj(z)·y
     s_yy: float = 0.0
     count: float = 0.0  # revolutions (forgotten like the rest), for the degrees of freedom
+    #: Σ w²·f_i·g_j, f = (1, z, |z|²), g = _sandwich_terms(z, y): with them the
+    #: residual-weighted "sandwich" covariance is known for any (b, c) at the end
+    q: np.ndarray = field(default_factory=lambda: np.zeros((3, 9), dtype=complex))
 
     def add(self, z: complex, y: complex, forget: float = 1.0, weight: float = 1.0) -> Stats:
         """Forget by ``forget`` then add one revolution with ``weight``."""
         f, w = forget, weight
+        q = f * self.q + (w * w) * np.outer((1.0, z, abs(z) ** 2), _sandwich_terms(z, y))
         return Stats(f * self.n + w, f * self.s_z + w * z, f * self.s_zz + w * abs(z) ** 2,
                      f * self.s_y + w * y, f * self.s_zy + w * z.conjugate() * y,
-                     f * self.s_yy + w * abs(y) ** 2, f * self.count + 1.0)
+                     f * self.s_yy + w * abs(y) ** 2, f * self.count + 1.0, q)
 
     @staticmethod
     def from_rows(z: np.ndarray, y: np.ndarray) -> Stats:
-        """Sums over arrays of revolutions (no forgetting)."""
+        """Sums over arrays of revolutions (no forgetting, unit weights)."""
+        fz = np.vstack((np.ones_like(z), z, np.abs(z) ** 2))
+        g = np.vstack([_sandwich_terms(zz, yy) for zz, yy in zip(z, y, strict=True)]) \
+            if z.size else np.zeros((0, 9))
         return Stats(float(z.size), complex(z.sum()), float(np.sum(np.abs(z) ** 2)),
                      complex(y.sum()), complex(np.sum(np.conj(z) * y)),
-                     float(np.sum(np.abs(y) ** 2)), float(z.size))
+                     float(np.sum(np.abs(y) ** 2)), float(z.size), fz @ g)
+
+
+def _sandwich_terms(z: complex, y: complex) -> np.ndarray:
+    """The pieces of |y − b − c·z|² (see :func:`sandwich_var`)."""
+    yc, zc = y.conjugate(), z.conjugate()
+    return np.array((abs(y) ** 2, 1.0, abs(z) ** 2, yc, y, yc * z, y * zc, z, zc),
+                    dtype=complex)
+
+
+def sandwich_var(st: Stats, b: complex, c: complex, nn: float) -> tuple[float, float]:
+    """Residual-weighted (heteroscedasticity-robust) variances of b and c per component.
+
+    ``Var = H⁻¹·(Σ w²|e|²·AᴴA)·H⁻¹`` with A = [1, z], from the sums in
+    ``st.q``; ``nn`` is n plus the prior's pseudo-revolutions. A small-sample
+    factor count/(count − 2) is included.
+    """
+    bc = b.conjugate()
+    # |e|² = |y|² + |b|² + |c|²|z|² − 2Re(b·ȳ) − 2Re(c·ȳz) + 2Re(b̄c·z), Re(x) = (x + x̄)/2
+    coef = np.array((1.0, abs(b) ** 2, abs(c) ** 2, -b, -bc, -c, -c.conjugate(), bc * c,
+                     b * c.conjugate()), dtype=complex)
+    e00, e01, e11 = (st.q @ coef)
+    e = np.array([[e00.real, e01], [np.conj(e01), e11.real]], dtype=complex)
+    h = np.array([[nn, st.s_z], [st.s_z.conjugate(), st.s_zz]], dtype=complex)
+    hi = np.linalg.inv(h)
+    v = hi @ e @ hi
+    m = st.count if st.count > 0 else st.n
+    k = m / (m - 2.0) if m > 2 else 1.0
+    return 0.5 * k * float(v[0, 0].real), 0.5 * k * float(v[1, 1].real)
 
 
 @dataclass(frozen=True)
@@ -133,7 +168,7 @@ class Fit:
 
 
 def solve(st: Stats, b0: complex = 0j, lam_b: float = 1.0 / 0.05 ** 2,
-          iterations: int = 2) -> Fit | None:
+          iterations: int = 2, sandwich: bool = True) -> Fit | None:
     """Least squares of ``ā = b + c·z`` with the prior ``b ~ N(b0, 1/lam_b)`` per axis.
 
     Parameters
@@ -169,6 +204,11 @@ def solve(st: Stats, b0: complex = 0j, lam_b: float = 1.0 / 0.05 ** 2,
             s2 = max(rss / dof, 1e-14)
         var_c = s2 * nn / det
         var_b = s2 * st.s_zz / det
+    if sandwich and (st.count if st.count > 0 else n) > 4:
+        # the larger of the model-based and the residual-weighted variance: revolutions
+        # are not equally noisy, and the weights are only estimates of that
+        vb, vc = sandwich_var(st, b, c, nn)
+        var_b, var_c = max(var_b, vb), max(var_c, vc)
     return Fit(b, c, s2, var_b, var_c, st.count if st.count > 0 else n)
 
 

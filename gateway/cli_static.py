@@ -50,7 +50,8 @@ def register(app: typer.Typer) -> None:
         timeout: Annotated[float, typer.Option(
             "--timeout", help="Longest wait for each step, s.")] = 60.0,
         ant: Annotated[bool, typer.Option(
-            "--ant", help="The .bin recording holds ANT serial messages.")] = False,
+            "--ant", help="SOURCE is an ANT stick (live, through the unit's burst tunnel) or a "
+            ".bin of ANT serial messages.")] = False,
     ) -> None:
         """The hung-mass procedure: α_true and β (paper section IV), checked and recorded."""
         code = run_static_command(
@@ -93,9 +94,6 @@ def run_static_command(source: str, mass_kg: float, *, write: bool = False,
     recording = is_recording(source)
     if recording and write:
         raise UsageError("--write needs a live unit, not a recording")
-    if ant and not recording:
-        raise UsageError("--ant reads a .bin recording; the live procedure needs the "
-                         "device link")
     console = Console(stderr=json_out, highlight=False)
     station = station or socket.gethostname()
     try:
@@ -129,11 +127,9 @@ def run_static_command(source: str, mass_kg: float, *, write: bool = False,
                 dispatcher.stop()
         info = rec.info
     else:
-        from .gateway import Gateway
         from .static import run_static_live
 
-        gateway = Gateway(source, baud=baud, listeners=sinks)
-        gateway.start()
+        gateway = _live_gateway(source, baud, sinks, ant, timeout_s)
         try:
             outcome = run_static_live(
                 gateway, mass_kg, still_s, bias_turn=True if bias_turn is None else bias_turn,
@@ -159,6 +155,26 @@ def run_static_command(source: str, mass_kg: float, *, write: bool = False,
     if not result.passed:
         raise ProcedureFailed("the static procedure failed: " + "; ".join(result.failures))
     return 0
+
+
+def _live_gateway(port: str, baud: int, sinks: list, ant: bool, timeout_s: float):
+    """A started gateway to the unit: the device link, or its burst tunnel over an ANT stick."""
+    if not ant:
+        from .gateway import Gateway
+
+        gateway = Gateway(port, baud=baud, listeners=sinks)
+        gateway.start()
+        return gateway
+    from .ant import AntGateway, load_network_key
+    from .errors import LinkError
+
+    gateway = AntGateway(port, baud, listeners=sinks, network_key=load_network_key())
+    gateway.start()
+    # the procedure talks to the unit through the tunnel: wait for the sensor first
+    if not gateway.wait_for(lambda: gateway.info is not None, timeout_s):
+        gateway.stop()
+        raise LinkError(f"no unit answered through the ANT stick on {port} in {timeout_s:g} s")
+    return gateway
 
 
 def print_result(console, result, info) -> None:

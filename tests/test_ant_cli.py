@@ -250,3 +250,35 @@ def test_manual_zero_is_the_units_own_zero_offset():
             cli_ant.device_ant("zero", path, 115200, False, network_key=KEY)
     finally:
         stick.stop()
+
+
+def test_static_command_live_through_an_ant_stick(tmp_path, capsys, monkeypatch):
+    """`pedalcal static PORT --ant --yes`: a scripted station with only an ANT stick."""
+    import json
+
+    from pedalcal.gateway.cli import main
+    from pedalcal.gateway.db import UnitDB
+    from pedalcal.replay.meter import FakeMeter
+    from pedalcal.replay.physics import StaticScenario, UnitParams
+
+    unit = UnitParams(alpha_deg=12.5, beta_deg=-1.1)
+    script = (("unloaded", 8.0), ("hanging_still", 1e6))
+    meter = FakeMeter(unit, StaticScenario(5.0, script, turn_period_s=5.0), seed=3)
+    monkeypatch.setenv(KEY_ENV, KEY_HEX)
+    stick = FakeAntStick(segments_track([("coast", 1e6)]), meter, network_key=KEY, speed=6.0)
+    path = stick.start()
+    db = tmp_path / "units.sqlite3"
+    try:
+        with pytest.raises(SystemExit) as exc:
+            main(["static", path, "--ant", "--mass", "5", "--yes", "--json", "--no-bias-turn",
+                  "--still", "3", "--db", str(db), "--timeout", "20"])
+    finally:
+        stick.stop()
+    out = capsys.readouterr()
+    assert exc.value.code == 0, out.err
+    result = json.loads(out.out)
+    assert result["passed"] and result["serial"] == unit.serial
+    assert abs(result["alpha_true_deg"] - unit.alpha_deg) < 0.1
+    [record] = UnitDB(db).records()
+    assert record.passed and record.serial == unit.serial
+    assert KEY_HEX not in out.out + out.err
