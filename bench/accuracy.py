@@ -115,8 +115,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--segments", type=int, default=None, help="segments per profile")
     ap.add_argument("--no-write", action="store_true", help="print only")
     args = ap.parse_args(argv)
-    n_seg = args.segments or (1 if args.quick else 3)
-    n_seed = args.seeds or (2 if args.quick else 3)
+    n_seg = args.segments or (1 if args.quick else 4)
+    n_seed = args.seeds or (2 if args.quick else 6)
     rng = np.random.default_rng(20261213)
     start = time.perf_counter()
 

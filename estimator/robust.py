@@ -11,7 +11,8 @@ and ``c = (ρ/g)·e^{−iψ}``, the model ``ā = b + c·z`` is linear in the two
 complex unknowns; revolutions at different cadence separate b from c.
 A gyro scale error multiplies ω² by (1+s)²: it changes |c|, not its angle.
 
-Everything the fit needs is six sums (:class:`Stats`), so the online
+Everything the fit needs is a fixed set of sums (:class:`Stats`: six for the
+estimate, 27 more for the residual-weighted covariance), so the online
 estimator keeps bounded memory and gives the batch answer on the same data.
 A weak prior on b (``bias_prior_g``, the part's specification) keeps the
 answer defined when the cadence never changes, with the large σ that goes

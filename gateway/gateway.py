@@ -100,7 +100,7 @@ class Gateway:
 
     def __init__(self, url: str, baud: int = DEFAULT_BAUD, listeners: list[Listener] | None = None,
                  reconnect_s: float = 1.0, *, start_stream: bool = False,
-                 read_timeout_s: float = 0.02, link: SerialLink | None = None) -> None:
+                 read_timeout_s: float = 0.1, link: SerialLink | None = None) -> None:
         self.url = url
         self.baud = baud
         self.reconnect_s = reconnect_s
