@@ -114,6 +114,50 @@ class Arrivals(Listener):
                 self.done.set()
 
 
+class BareReader:
+    """The floor: a thread that only waits for the pty and reads it, no decoding."""
+
+    def __init__(self, path: str) -> None:
+        self.fd = os.open(path, os.O_RDWR | os.O_NOCTTY)
+        tty.setraw(self.fd)
+        self.bytes = 0
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        import select
+
+        while not self.stop.is_set():
+            if select.select([self.fd], [], [], 0.1)[0]:
+                self.bytes += len(os.read(self.fd, 65536))
+
+
+def bench_floor(seconds: float) -> list[object]:
+    """CPU of a bare select-and-read loop on the same 100 Hz stream."""
+    n = int(seconds * 100)
+    master, slave = os.openpty()
+    tty.setraw(master)
+    ctx = mp.get_context("fork")
+    start = ctx.Event()
+    recv, send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_writer, args=(master, n, 0.01, start, send))
+    proc.start()
+    reader = BareReader(os.ttyname(slave))
+    reader.thread.start()
+    ru0, w0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
+    start.set()
+    recv.recv()
+    ru1, w1 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
+    reader.stop.set()
+    reader.thread.join(1)
+    proc.join(5)
+    for fd in (reader.fd, master, slave):
+        os.close(fd)
+    cpu = (ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime)
+    return [f"floor: bare select + read loop, {n} frames at 100 Hz, no decoding", "-", "-",
+            "-", "-", f"{100 * cpu / (w1 - w0):.2f} %"]
+
+
 def bench_latency(seconds: float, extra_listeners) -> list[object]:
     n = int(seconds * 100)
     master, slave = os.openpty()
@@ -162,7 +206,7 @@ def main() -> None:
 
         return EstimatorSink()
 
-    lat_rows = [bench_latency(seconds, [])]
+    lat_rows = [bench_floor(seconds), bench_latency(seconds, [])]
     try:
         lat_rows.append(bench_latency(seconds, [estimator_sink]))
     except ImportError as exc:  # the estimator sink is optional for this bench
@@ -175,7 +219,9 @@ def main() -> None:
         f"### Decoding and the live gateway (`bench/decode.py{' --quick' if args.quick else ''}`)"
         f"\n\nMachine: {os.cpu_count()} cores, Python {sys.version.split()[0]}, "
         f"numpy {np.__version__}.\n\n{dec_md}\n\nTargets: 4 h decoded in ≤ 2 s; "
-        f"byte-to-listener p99 ≤ 5 ms; gateway ≤ 2 % of one core at 100 Hz.\n\n{lat_md}\n"
+        f"byte-to-listener p99 ≤ 5 ms; gateway ≤ 2 % of one core at 100 Hz. The first row is "
+        f"the floor of this machine: a thread that only wakes up for each frame and reads "
+        f"it costs that much before any decoding.\n\n{lat_md}\n"
     )
     path = write_section("performance.md", "decode", md)
     print(f"\nwritten to {path}")

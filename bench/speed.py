@@ -119,7 +119,8 @@ def main(argv: list[str] | None = None) -> int:
     md = (f"### `estimate` speed (`bench/speed.py{' --quick' if args.quick else ''}`)\n\n"
           f"A {hours:g}-hour capture ({mb:.0f} MB, {len(rec.table):,} samples) of the "
           f"simulated 6-hour outdoor ride; best of {runs}. Machine: "
-          f"{platform.python_version()}, numpy {np.__version__}, shared 2 cores.\n\n{table}\n")
+          f"Python {platform.python_version()}, numpy {np.__version__}, 2 shared cores."
+          f"\n\n{table}\n")
     print(table)
     if not args.no_write:
         print("wrote", write_section("performance.md", "estimate-speed", md), file=sys.stderr)

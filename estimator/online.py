@@ -231,6 +231,8 @@ def current_alpha(st: OnlineState, geometry: Geometry) -> tuple[float, float, fl
     # dα/dψ = 1/(1 − dδ/dα) (eq. 10 differentiated), by a small step
     a2, _ = correct_alpha(psi + 1e-3, geometry)
     gain = abs(cmath.phase(cmath.exp(1j * math.radians(a2 - alpha)))) / math.radians(1e-3)
+    if fit.n < 3:  # no residuals yet: σ unknown
+        return alpha, psi, delta, math.inf
     return alpha, psi, delta, fit.sigma_psi_deg * gain
 
 

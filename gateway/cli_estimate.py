@@ -197,11 +197,11 @@ def _print_table(path: Path, r, warnings: list[str], sens: dict | None) -> None:
         t.add_column(col, justify="right")
     for i, w in enumerate(r.windows, start=1):
         t.add_row(str(i), f"{w.start_s:.0f}", f"{w.end_s:.0f}",
-                  "—" if w.alpha_est_deg is None else f"{w.alpha_est_deg:.2f}",
-                  "—" if w.alpha_deg is None else f"{w.alpha_deg:.2f}", f"{w.used_samples:,}")
+                  "—" if w.alpha_est_deg is None else f"{w.alpha_est_deg:.3f}",
+                  "—" if w.alpha_deg is None else f"{w.alpha_deg:.3f}", f"{w.used_samples:,}")
     if r.window_mean_deg is not None:
-        std = f" ± {r.window_std_deg:.2f}" if r.window_std_deg is not None else ""
-        t.add_row("average", "", "", f"{r.window_mean_deg:.2f}{std}", "", "")
+        std = f" ± {r.window_std_deg:.3f}" if r.window_std_deg is not None else ""
+        t.add_row("mean ± std", "", "", f"{r.window_mean_deg:.3f}{std}", "", "")
     con.print(t)
     if sens is not None and sens.get("energy_error") is not None:
         s = Table(title=f"energy error against α error (eq. 16, Fig. 7): "

@@ -7,7 +7,6 @@ and dropped; the next 0x00 resynchronises.
 
 from __future__ import annotations
 
-import dataclasses
 from collections import Counter
 from dataclasses import dataclass, field
 
@@ -137,5 +136,8 @@ class StreamDecoder:
         if isinstance(msg, Sample):
             lost, t_dev = self.samples.track(msg)
             self.stats.lost_samples += lost
-            msg = dataclasses.replace(msg, t_device_us=t_dev, lost_before=lost)
+            # the message was made just now and nobody holds it yet: fill in the two
+            # stream-derived fields in place (dataclasses.replace costs a second __init__)
+            object.__setattr__(msg, "t_device_us", t_dev)
+            object.__setattr__(msg, "lost_before", lost)
         return msg

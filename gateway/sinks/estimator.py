@@ -67,7 +67,7 @@ class EstimatorSink(Listener):
         from pedalcal.estimator import Geometry
 
         cal = self._calibration
-        base = {"beta_deg": cal.beta_deg if cal else 0.0,
+        base = {"beta_deg": cal.beta_deg if cal and cal.beta_set else 0.0,
                 "crank_length_mm": cal.crank_length_mm if cal and cal.crank_length_mm > 0
                 else 175.0,
                 "imu_offset_mm": cal.imu_offset_mm if cal else 0.0}
