@@ -30,7 +30,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _report import markdown_table, write_section  # noqa: E402
 
-from pedalcal.estimator import Geometry, NoUsableData, estimate, wrap_deg  # noqa: E402
+from pedalcal.estimator import (  # noqa: E402
+    Geometry,
+    NoUsableData,
+    OnlineEstimator,
+    estimate,
+    wrap_deg,
+)
 from pedalcal.replay.physics import UnitParams, simulate_ride  # noqa: E402
 from pedalcal.replay.profiles import (  # noqa: E402
     RIDES_DIR,
@@ -108,6 +114,45 @@ def summarise(label: str, minutes: float, errs: list[float], sigmas: list[float 
             "—" if not with_sigma.any() else f"{np.median(s[with_sigma]):.3f}"]
 
 
+def knock_rides(rng: np.random.Generator, n: int, before_min: float = 10.0,
+                after_min: float = 3.0) -> list[list[object]]:
+    """The online estimator through a knock: α turns by ±2° after ``before_min`` of riding.
+
+    The ride is simulated in two parts with the same sensor (the second with
+    α ± 2°) and spliced; the estimator sees it chunk by chunk like the live
+    gateway (10 samples a step).
+    """
+    rows = []
+    profiles = [load_profile(p) for p in sorted(RIDES_DIR.glob("*.csv"))]
+    for k in range(n):
+        full = profiles[k % len(profiles)]
+        t = full.t_s
+        prof = segment(full, float(rng.uniform(0, 0.5 * t[-1])), (before_min + after_min) * 60 + 60)
+        unit = random_unit(rng)
+        step_deg = float(rng.choice([-2.0, 2.0]))
+        seed = int(rng.integers(1 << 30))
+        first = cut_at_riding(simulate_ride(unit, prof, seed=seed).table, before_min)
+        t_knock = float(first["t_s"][-1])
+        rest = segment(prof, t_knock, after_min * 60 + 30)
+        second = simulate_ride(unit.with_(alpha_deg=unit.alpha_deg + step_deg), rest,
+                               seed=seed + 1).table
+        second = cut_at_riding(second, after_min).copy()
+        second["t_s"] += t_knock + 0.01
+        table = np.concatenate([first, second])
+        est = OnlineEstimator(Geometry(unit.beta_deg, unit.crank_length_mm, unit.imu_offset_mm))
+        flagged, false_before = None, 0
+        for i in range(0, len(table), 10):
+            e = est.update(table[i:i + 10])
+            if e.jump:
+                if e.t_device_s <= t_knock:
+                    false_before += 1
+                elif flagged is None:
+                    flagged = e.t_device_s - t_knock
+        err_after = abs(wrap_deg(e.alpha_deg - unit.alpha_deg - step_deg))
+        rows.append((flagged, false_before, err_after, e.sigma_deg))
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="a few rides only")
@@ -167,8 +212,21 @@ def main(argv: list[str] | None = None) -> int:
                 results[key][0].append(e)
                 results[key][1].append(s)
 
-    header = ["method", "setting", "riding min", "rides", "estimated", "median |err| °",
-              "p95 |err| °", "max |err| °", "truth within ±2σ", "median σ °"]
+    n_knock = 4 if args.quick else 16
+    knocks = knock_rides(rng, n_knock)
+    delays = [r[0] for r in knocks if r[0] is not None]
+    errs_after = np.array([r[2] for r in knocks])
+    knock_md = markdown_table(
+        ["knocks (±2°)", "flagged", "delay median s", "delay max s", "false flags before",
+         "\\|err\\| 3 min after: median °", "max °", "within 0.2°"],
+        [[n_knock, f"{len(delays)} of {n_knock}",
+          f"{np.median(delays):.1f}" if delays else "—",
+          f"{np.max(delays):.1f}" if delays else "—", sum(r[1] for r in knocks),
+          f"{np.median(errs_after):.3f}", f"{errs_after.max():.3f}",
+          f"{int(np.sum(errs_after <= 0.2))} of {n_knock}"]])
+
+    header = ["method", "setting", "riding min", "rides", "estimated", "median \\|err\\| °",
+              "p95 \\|err\\| °", "max \\|err\\| °", "truth within ±2σ", "median σ °"]
     rows = []
     for (method, setting, minutes), (errs, sigmas) in sorted(
             results.items(), key=lambda kv: (kv[0][1] != "real rides, all errors", kv[0][0],
@@ -191,8 +249,14 @@ def main(argv: list[str] | None = None) -> int:
           "paper's method within 0.15° on its own setting. Changes of α flagged on these "
           f"rides, none of which has a knock: {FALSE_JUMPS.get('robust', 0)} of "
           f"{sum(len(v[0]) for k, v in results.items() if k[0] == 'robust')} estimates.\n\n"
+          "The online estimator through a knock (real-profile rides, all sensor errors; "
+          "10 minutes of riding, then α turned by ±2°, then 3 minutes of riding; chunks of "
+          "10 samples as in the live gateway). Target: back within 0.2° after at most 3 "
+          "minutes, the jump flagged.\n\n"
+          f"{knock_md}\n\n"
           f"`bench/accuracy.py{' --quick' if args.quick else ''}`, {took:.0f} s.")
     print(table)
+    print(knock_md)
     if not args.no_write:
         print("wrote", write_section("accuracy.md", "alpha", md), file=sys.stderr)
     return 0
