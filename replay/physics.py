@@ -361,7 +361,8 @@ def _stroke_mean() -> float:
 
 def _push(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Effort shape: downward push ``d`` in the downstroke, forward/back ``h``."""
-    d = np.clip(np.sin(theta + math.radians(10.0)), 0.0, None) ** 1.3
+    # peak just past the crank's forward horizontal (~100°), as measured pedal forces show
+    d = np.clip(np.sin(theta - math.radians(10.0)), 0.0, None) ** 1.3
     h = 0.3 * np.cos(theta)  # forward over the top, pulled back through the bottom
     return d, h
 
@@ -369,12 +370,16 @@ def _push(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 _SHAPE_MEAN = _stroke_mean()
 
 
-def pedal_forces(theta: np.ndarray, effort_n: np.ndarray, leg_n: float | np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def pedal_forces(theta: np.ndarray, effort_n: np.ndarray, leg_n: float | np.ndarray,
+                 centripetal_n: float | np.ndarray = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Tangential and normal force on the left spindle (N).
 
     ``effort_n`` scales the stroke so that the angle-mean of F_T equals it; the
-    leg's weight ``leg_n`` pushes down all round (angle-mean zero in F_T).
+    leg's weight ``leg_n`` pushes down all round (angle-mean zero in F_T);
+    ``centripetal_n`` is the foot and leg mass that the pedal keeps on its
+    circle (m·ω²·R), pushing the spindle outward along +N. That mean radial
+    force, comparable to the tangential one, is why an α error costs about
+    2 % of energy per degree (the paper's Fig. 7).
     """
     d, h = _push(theta)
     k = effort_n / _SHAPE_MEAN
@@ -383,7 +388,7 @@ def pedal_forces(theta: np.ndarray, effort_n: np.ndarray, leg_n: float | np.ndar
     st, ct = np.sin(theta), np.cos(theta)
     # force = fwd·front − down·up; N = sinθ·front + cosθ·up, T = cosθ·front − sinθ·up
     f_t = fwd * ct + down * st
-    f_n = fwd * st - down * ct
+    f_n = fwd * st - down * ct + centripetal_n
     return f_t, f_n
 
 
@@ -407,7 +412,8 @@ class RideSource:
         Relative crank speed ripple at twice the crank frequency (about 2 % on
         the road; more uphill or on a trainer with a light flywheel).
     leg_kgf : float
-        Leg weight resting on the pedal while pedalling or coasting.
+        Leg weight resting on the pedal while pedalling or coasting; the same mass
+        rides the pedal's circle and pushes it outward (m·ω²·R along +N).
     smooth_s : float
         Moving average over the profile's cadence (a head unit's 1 Hz integer
         rpm is steppier than the crank).
@@ -495,7 +501,9 @@ class RideSource:
         speed = self._interp(self._speed, tc)
         riding = (omega_b > 0.05) | (speed > 0.5)
         leg = np.where(riding, self.leg_kgf * G_MPS2, 0.0)
-        f_t, f_n = pedal_forces(theta, effort, leg)
+        # the leg's mass (leg_kgf) rides on the pedal's circle: m·ω²·R outward
+        centripetal = np.where(riding, self.leg_kgf * omega**2 * r_m, 0.0)
+        f_t, f_n = pedal_forces(theta, effort, leg, centripetal)
 
         # the bike: pitch on a grade, forward acceleration, lean in bends
         pitch = self._interp(self._pitch, tc)

@@ -96,10 +96,16 @@ def test_forces_have_a_realistic_shape():
     up = (theta > math.radians(240)) & (theta < math.radians(300))
     assert f_t[down].mean() > 2.0 * f_t.mean()  # the power is in the downstroke
     assert f_t[up].mean() < 0.1 * f_t.mean()  # little or negative on the upstroke
+    # the leg's mass rides the pedal's circle: a mean outward push of at least m·ω²·R
+    leg_kg, omega = 4.0, 90 * 2 * math.pi / 60
+    assert f_n.mean() > 0.9 * leg_kg * omega**2 * unit.crank_length_mm * 1e-3
+    # without that, the leg's weight pushes toward the axis over the top
     top = (theta < math.radians(20)) | (theta > math.radians(340))
-    assert f_n[top].mean() < 0  # pushed toward the axis over the top
-    # the radial force is comparable to the tangential one (the paper's 2 %/degree)
-    assert 0.4 < np.abs(f_n).mean() / np.abs(f_t).mean() < 2.5
+    assert (f_n - leg_kg * omega**2 * unit.crank_length_mm * 1e-3)[top].mean() < 0
+    # the mean radial force is comparable to the tangential one: an α error of one
+    # degree moves the energy by ∫F_N·ω / ∫F_T·ω per radian, about 2 %/° (Fig. 7)
+    slope_pct_per_deg = 100 * math.radians(1) * f_n.mean() / f_t.mean()
+    assert 1.0 < slope_pct_per_deg < 3.0
 
 
 @pytest.mark.parametrize("alpha_deg,beta_deg", [
