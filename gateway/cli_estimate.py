@@ -39,11 +39,15 @@ def register(app: typer.Typer) -> None:
         ] = False,
         ant: Annotated[bool, typer.Option(
             "--ant", help="The .bin recording holds ANT serial messages.")] = False,
+        rerun: Annotated[str | None, typer.Option(
+            "--rerun", help="Plot with Rerun: spawn, connect[=URL], serve, save=FILE.rrd "
+            "(logged in bulk).")] = None,
     ) -> None:
         """The installation angle α from a recording, with power and energy."""
         code = run_estimate(input, method=method, window_s=window, beta_deg=beta,
                             crank_length_mm=crank_length, imu_offset_mm=imu_offset,
-                            json_out=json_out, energy_sensitivity=energy_sensitivity, ant=ant)
+                            json_out=json_out, energy_sensitivity=energy_sensitivity, ant=ant,
+                            rerun=rerun)
         raise typer.Exit(code)
 
 
@@ -84,7 +88,8 @@ def resolve_geometry(calibration: Any, beta_deg: float | None, crank_length_mm: 
 def run_estimate(path: Path, *, method: str = "robust", window_s: float = 300.0,
                  beta_deg: float | None = None, crank_length_mm: float | None = None,
                  imu_offset_mm: float | None = None, json_out: bool = False,
-                 energy_sensitivity: bool = False, ant: bool = False) -> int:
+                 energy_sensitivity: bool = False, ant: bool = False,
+                 rerun: str | None = None) -> int:
     """Read, estimate, print. Returns the exit status (errors raise with theirs)."""
     import json
     import sys
@@ -98,6 +103,10 @@ def run_estimate(path: Path, *, method: str = "robust", window_s: float = 300.0,
         raise UsageError(f"--method must be one of {', '.join(METHODS)}, not {method!r}")
     if not window_s > 0:
         raise UsageError(f"--window must be positive, got {window_s}")
+    if rerun is not None:
+        from .sinks.rerun import parse_rerun_mode
+
+        parse_rerun_mode(rerun)  # a bad mode is exit 2 before any work
     with _progress(path) as prog:
         prog("reading")
         rec = read_recording(path, ant=ant)
@@ -108,6 +117,11 @@ def run_estimate(path: Path, *, method: str = "robust", window_s: float = 300.0,
             result = estimate(rec.table, geometry, method=method, window_s=window_s)
         except NoUsableData as exc:
             raise ProcedureFailed(f"{path}: no usable data: {exc}") from None
+    if rerun is not None:
+        from .sinks.rerun import log_estimate_to_rerun
+
+        log_estimate_to_rerun(rec.table, result, rerun,
+                              announce=lambda line: print(f"pedalcal: {line}", file=sys.stderr))
     out = result.to_json()
     out["warnings"] = warnings + out["warnings"]
     sens = _sensitivity(rec.table, result) if energy_sensitivity else None

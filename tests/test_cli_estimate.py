@@ -153,3 +153,38 @@ def test_sink_follows_the_recording(sim):
                                  "energy_j", "mean_power_w", "jump", "t_device_s"}
     assert not [e for e in events if e.kind == "alpha_jump"]
     assert np.isfinite(sink.latest.power_w)
+
+
+def test_rerun_save_writes_a_recording_with_the_estimate(tmp_path, sim, capsys):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from rerun.chunk import RrdReader
+
+    path = write_bin(tmp_path / "ride.bin", sim)
+    rrd = tmp_path / "ride.rrd"
+    code, out, err = run(capsys, path, "--json", "--rerun", f"save={rrd}")
+    assert code == 0, err
+    alpha = json.loads(out)["alpha_deg"]
+    rows: dict[str, int] = {}
+    for ch in RrdReader(rrd).stream():
+        if not ch.is_static:
+            rows[ch.entity_path] = rows.get(ch.entity_path, 0) + ch.num_rows
+    assert rows["/power_w"] == len(sim.table)  # every sample, logged in bulk
+    assert rows["/alpha/estimate_deg"] >= 1
+    values = []
+    for ch in RrdReader(rrd).stream():
+        if ch.entity_path == "/alpha/estimate_deg" and not ch.is_static:
+            values += [v[0] for v in ch.to_record_batch().column("Scalars:scalars").to_pylist()]
+    assert all(abs(wrap_deg(v - alpha)) < 1.0 for v in values)
+    rerun_cli = Path(sys.executable).with_name("rerun")
+    check = subprocess.run([str(rerun_cli), "rrd", "verify", str(rrd)], capture_output=True,
+                           text=True, timeout=60)
+    assert check.returncode == 0, check.stdout + check.stderr
+
+
+def test_bad_rerun_mode_is_exit_2_before_reading(tmp_path, capsys):
+    code, out, err = run(capsys, tmp_path / "missing.bin", "--rerun", "bogus")
+    assert code == 2 and out == ""
+    assert "--rerun" in err or "rerun" in err
