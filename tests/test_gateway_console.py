@@ -67,8 +67,23 @@ def test_estimator_latest_and_events_are_shown():
     sink.on_event(Event("disconnected", "lost /dev/x: gone", 0.0, "warning"))
     sink.on_event(Event("estimate", "", 0.0, "debug"))  # not listed
     out = text(sink.render())
-    assert "65.21° ± 0.34°" in out and "power 212 W" in out and "α jump" in out
+    assert "65.21° ± 0.34°" in out and "α jump" in out
     assert "lost /dev/x: gone" in out
     assert sink.event_counts["estimate"] == 1 and len(sink.events) == 1
     summary = {"duration_s": 1.0, "frames": {"sample": 3}, "errors": {}, "lost_samples": 0}
     assert "65.21°" in text(sink.summary_table(summary))
+
+
+def test_online_power_uses_the_online_alpha_over_the_same_window():
+    est = SimpleNamespace(latest=SimpleNamespace(alpha_deg=30.0, sigma_deg=0.1,
+                                                 mean_power_w=0.0, jump=False))
+    sink = ConsoleSink(est)
+    sink.on_message(calibration_from_units(0.0, 0.0, 175.0, 10.0, valid=1), 0.0)
+    feed(sink, 301, fb1_gf=4000, fb2_gf=8000)
+    state = sink.update()
+    # stored α 0°: F_T = F_B2; online α 30°: F_T = sin 30°·F_B1 + cos 30°·F_B2
+    w_r = 2 * math.radians(540) * 0.175 * G
+    assert state.power_w == pytest.approx(8 * w_r)
+    online = (math.sin(math.radians(30)) * 4 + math.cos(math.radians(30)) * 8) * w_r
+    assert state.online_power_w == pytest.approx(online)
+    assert f"power {online:.0f} W" in text(sink.render(state))

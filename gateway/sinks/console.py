@@ -26,6 +26,7 @@ class ConsoleState:
 
     cadence_rpm, power_w : over the last ``window_s`` seconds of samples,
         power from the stored α
+    online_power_w : the same window's power with the online estimator's α
     mean_power_w, energy_j : since the start, from the stored α
     sample_rate_hz : samples per second of device time over the last window
     """
@@ -38,6 +39,7 @@ class ConsoleState:
     sample_rate_hz: float | None
     alpha_deg: float | None  # stored
     alpha_set: bool
+    online_power_w: float | None = None
 
 
 class ConsoleSink(Listener):
@@ -62,7 +64,7 @@ class ConsoleSink(Listener):
         self.event_counts: Counter = Counter()
         self._pending: list[tuple[int, int, int, int]] = []
         self._lock = threading.Lock()
-        self._recent: deque = deque()  # (t_device_us, power_w | nan, wz_dps)
+        self._recent: deque = deque()  # (t_device_us, power_w | nan, wz_dps, fb1, fb2 kgf)
         self._energy_j = 0.0
         self._power_time_s = 0.0
         self._samples = 0
@@ -120,18 +122,27 @@ class ConsoleSink(Listener):
                 p = np.full(len(rows), np.nan)
             self._samples += len(rows)
             self._last_t_us = int(t_us[-1])
-            self._recent.extend(zip(t_us.tolist(), p.tolist(), wz_dps.tolist(), strict=True))
+            self._recent.extend(zip(t_us.tolist(), p.tolist(), wz_dps.tolist(), fb1.tolist(),
+                                    fb2.tolist(), strict=True))
         recent = self._recent
         if recent:
             cutoff = recent[-1][0] - self.window_s * 1e6
             while recent and recent[0][0] < cutoff:
                 recent.popleft()
-        cadence = power = rate = None
+        cadence = power = rate = online = None
         if recent:
             r = np.array(recent)
             cadence = float(np.mean(r[:, 2])) / 6.0  # deg/s → rpm
             if cal is not None:
                 power = float(np.nanmean(r[:, 1]))
+            est = self.estimate()
+            alpha = getattr(est, "alpha_deg", None)
+            if alpha is not None:
+                # the same window as the stored-α power, so the two compare like for like
+                crank_m = (cal.crank_length_mm if cal is not None and cal.crank_length_mm
+                           else 175.0) * 1e-3
+                _, f_t = forces_nt(r[:, 3] * KGF_N, r[:, 4] * KGF_N, alpha)
+                online = float(np.mean(power_w(f_t, np.deg2rad(r[:, 2]), crank_m)))
             span_s = (r[-1, 0] - r[0, 0]) * 1e-6
             rate = (len(r) - 1) / span_s if span_s > 0 else None
         return ConsoleState(
@@ -140,6 +151,7 @@ class ConsoleSink(Listener):
             energy_j=self._energy_j, samples=self._samples, sample_rate_hz=rate,
             alpha_deg=cal.alpha_deg if cal is not None else None,
             alpha_set=bool(cal is not None and cal.alpha_set),
+            online_power_w=online,
         )
 
     def estimate(self) -> Any:
@@ -169,7 +181,7 @@ class ConsoleSink(Listener):
                      f"{_num(state.mean_power_w, 'W', 0)}   [dim]{stored}[/dim]")
         est = self.estimate()
         if self.estimator is not None:
-            grid.add_row("online α", _estimate_text(est))
+            grid.add_row("online α", _estimate_text(est, state.online_power_w))
         if gw is not None:
             st = gw.decoder.stats
             link = "connected" if gw.connected.is_set() else "[bold red]disconnected[/bold red]"
@@ -231,7 +243,8 @@ def _escape(text: str) -> str:
     return escape(text)
 
 
-def _estimate_text(est: Any) -> str:
+def _estimate_text(est: Any, power_w: float | None = None) -> str:
+    """The online estimate; ``power_w`` is the live window's power with its α."""
     if est is None:
         return "[dim]waiting for a few revolutions[/dim]"
     alpha = getattr(est, "alpha_deg", None)
@@ -239,9 +252,8 @@ def _estimate_text(est: Any) -> str:
     parts = []
     if alpha is not None:
         parts.append(f"{alpha:.2f}°" + (f" ± {sigma:.2f}°" if sigma is not None else ""))
-    power = getattr(est, "power_w", None)
-    if power is not None:
-        parts.append(f"power {power:.0f} W")
+    if power_w is not None:
+        parts.append(f"power {power_w:.0f} W")
     mean = getattr(est, "mean_power_w", None)
     if mean is not None:
         parts.append(f"mean {mean:.0f} W")
