@@ -58,7 +58,9 @@ def test_sink_flags_a_knock_and_takes_geometry_from_calibration():
     assert sink.latest.sigma_deg is not None and sink.latest.sigma_deg < 0.1
     assert sink.latest.cadence_rpm > 60 and sink.latest.power_w > 0
     est = [e for e in rec.events if e.kind == "estimate"]
-    assert all(e.level == "debug" for e in est) and len(est) >= len(table) // 10 - 1
+    # updated at least once per crank revolution
+    revolutions = float(np.sum(table["wz_dps"][1:] * np.diff(table["t_s"]))) / 360.0
+    assert all(e.level == "debug" for e in est) and len(est) >= revolutions
 
 
 def test_sink_overrides_and_no_work_before_samples():

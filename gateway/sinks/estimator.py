@@ -42,13 +42,14 @@ class EstimatorSink(Listener):
         Override what the CALIBRATION message says.
     params : RobustParams, optional
     chunk_samples : int
-        Samples per update (10 at 100 Hz: ten updates a second, several per
-        crank revolution).
+        Samples per update (25 at 100 Hz: four updates a second, more than one
+        per crank revolution up to 240 rpm; fewer, larger updates keep the live
+        gateway near 2 % of a core).
     """
 
     def __init__(self, beta_deg: float | None = None, crank_length_mm: float | None = None,
                  imu_offset_mm: float | None = None, params: Any = None,
-                 chunk_samples: int = 10) -> None:
+                 chunk_samples: int = 25) -> None:
         self._overrides = {"beta_deg": beta_deg, "crank_length_mm": crank_length_mm,
                            "imu_offset_mm": imu_offset_mm}
         self._params = params
