@@ -148,7 +148,9 @@ def test_sink_follows_the_recording(sim):
     assert sink.latest is not None
     assert abs(sink.latest.alpha_deg - batch.alpha_deg) < min(0.02, batch.sigma_deg / 10)
     est = [e for e in events if e.kind == "estimate"]
-    assert len(est) > 0.9 * n / 10 - 2
+    t = sim.table[:n]
+    revolutions = float(np.sum(t["wz_dps"][1:] * np.diff(t["t_s"]))) / 360.0
+    assert len(est) >= revolutions  # at least one update per crank revolution
     assert set(est[-1].data) == {"alpha_deg", "sigma_deg", "power_w", "cadence_rpm",
                                  "energy_j", "mean_power_w", "jump", "t_device_s"}
     assert not [e for e in events if e.kind == "alpha_jump"]
