@@ -206,7 +206,8 @@ def test_raw_power_against_broadcast_shows_a_mis_set_alpha(stored_alpha_deg, che
 
 def test_estimator_works_through_the_tunnel(tmp_path, capsys):
     """The fake meter's physics through the burst tunnel: α from the ANT capture."""
-    np = pytest.importorskip("numpy")
+    import numpy as np
+
     from pedalcal.estimator import Geometry, estimate
     from pedalcal.replay.meter import FakeMeter
     from pedalcal.replay.physics import UnitParams

@@ -5,15 +5,13 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import pytest
 from mcap.reader import make_reader
 from rerun.chunk import RrdReader
 
+import pedalcal.gateway.gateway as gateway_mod
+import pedalcal.replay.pty as pty_mod
 from pedalcal.gateway.sinks.mcap import SAMPLES_TOPIC, read_mcap
 from pedalcal.gateway.sinks.recording import make_recording_sinks
-
-gateway_mod = pytest.importorskip("pedalcal.gateway.gateway")
-pty_mod = pytest.importorskip("pedalcal.replay.pty")
 
 
 def test_a_live_run_leaves_a_complete_mcap_and_rrd(tmp_path):
