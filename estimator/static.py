@@ -735,3 +735,55 @@ def analyse_static(
         still_s=(stop - start) / rate, checks=checks, angles=angles, bias=bias,
         start_s=float(t[start]), end_s=float(t[stop - 1]), warnings=warnings,
     )
+
+
+
+def unloaded_zero(
+    table: np.ndarray, mass_kg: float, loaded_span: tuple[int, int],
+    limits: StaticLimits = DEFAULT_LIMITS, min_s: float = 1.0,
+    meas: StillMeasures | None = None,
+) -> tuple[float, float, int, int] | None:
+    """Gauge zero offsets from a still, unloaded span before the mass was hung.
+
+    For recordings of units without stored zero offsets (and no ZERO_OFFSET in
+    the recording). Hanging the mass adds its weight to the gauge vector
+    whatever the offset, so "unloaded" means: still, and at least half the
+    declared weight away from the loaded span's mean force. The longest such
+    run of at least ``min_s`` before the loaded span is averaged.
+
+    Parameters
+    ----------
+    table : ndarray, shape (n,), dtype TABLE_DTYPE
+    mass_kg : float
+        The declared mass.
+    loaded_span : (int, int)
+        Index range of the still loaded span (:func:`find_still_span`).
+
+    Returns
+    -------
+    (fb1_kgf, fb2_kgf, start, stop) or None
+        Mean gauge readings (kgf) of the span [start, stop), or None without one.
+    """
+    first, stop = loaded_span
+    if first < 2 or stop <= first:
+        return None
+    meas = meas or still_measures(table, limits.window_s)
+    rate = _rate_hz(table["t_s"])
+    n = max(1, int(round(limits.window_s * rate)))
+    f1 = _moving_average(table["fb1_kgf"], n)[:first]
+    f2 = _moving_average(table["fb2_kgf"], n)[:first]
+    l1 = float(np.mean(table["fb1_kgf"][first:stop]))
+    l2 = float(np.mean(table["fb2_kgf"][first:stop]))
+    quiet = (
+        (meas.gyro_dps[:first] < limits.still_gyro_dps)
+        & (meas.force_std_kgf[:first] < limits.steady_force_kgf)
+        & (np.abs(meas.accel_norm_g[:first] - 1.0) < limits.accel_still_tol_g)
+        & (np.hypot(f1 - l1, f2 - l2) > 0.5 * mass_kg)
+    )
+    runs = [(a, b) for a, b in _runs(quiet) if b - a >= min_s * rate]
+    if not runs:
+        return None
+    a, b = max(runs, key=lambda r: r[1] - r[0])
+    if b - a > 2 * n + limits.min_samples:  # the rolling windows blur the run's edges
+        a, b = a + n, b - n
+    return float(np.mean(table["fb1_kgf"][a:b])), float(np.mean(table["fb2_kgf"][a:b])), a, b

@@ -33,7 +33,7 @@ from pedalcal.estimator.static import (
     still_mask,
     still_measures,
 )
-from pedalcal.protocol import TABLE_DTYPE, AckResult, Calibration, Info, Sample
+from pedalcal.protocol import TABLE_DTYPE, AckResult, Calibration, CalibrationValid, Info, Sample
 
 from .dispatch import Event, Listener
 from .errors import DeviceError, GatewayError, ProcedureFailed
@@ -527,17 +527,45 @@ def run_static_recording(
     table = recording.table
     # ZERO_OFFSET changes the gauges' zero: use only what came after the last one
     start = _after_last_zero(recording)
+    table = table[start:]
+    note = None
+    if not start and not (cal is not None and cal.valid & CalibrationValid.ZERO):
+        table, note = _zero_on_unloaded_span(table, mass_kg, still_s, limits)
     try:
-        result = analyse_static(table[start:], mass_kg, still_s, bias_turn=bias_turn,
+        result = analyse_static(table, mass_kg, still_s, bias_turn=bias_turn,
                                 crank_length_mm=crank_mm, imu_offset_mm=imu_mm, limits=limits)
     except StaticDataError as exc:
         raise ProcedureFailed(f"{recording.path}: {exc}") from None
+    if note:
+        result.warnings.append(note)
     if start:
-        result.start_s += float(table["t_s"][start])
-        result.end_s += float(table["t_s"][start])
+        result.start_s += float(recording.table["t_s"][start])
+        result.end_s += float(recording.table["t_s"][start])
     result.serial = recording.info.serial if recording.info is not None else None
     emit_result(dispatcher, result, str(recording.path))
     return result
+
+
+def _zero_on_unloaded_span(table: Any, mass_kg: float, still_s: float,
+                           limits: StaticLimits) -> tuple[Any, str | None]:
+    """No stored zero offsets and no ZERO_OFFSET: zero on the unloaded span, if any."""
+    from pedalcal.estimator.static import find_still_span, unloaded_zero
+
+    try:
+        first, stop, _ = find_still_span(table, mass_kg, still_s, limits)
+    except StaticDataError:
+        return table, None
+    zero = unloaded_zero(table, mass_kg, (first, stop), limits)
+    if zero is None:
+        return table, ("the unit has no stored zero offsets and the recording no unloaded "
+                       "still span before the hang: the gauges were not zeroed")
+    z1, z2, a, b = zero
+    table = table.copy()
+    table["fb1_kgf"] -= z1
+    table["fb2_kgf"] -= z2
+    t = table["t_s"]
+    return table, (f"the unit has no stored zero offsets: zeroed the gauges on the unloaded "
+                   f"span {t[a]:.1f}–{t[b - 1]:.1f} s ({z1:+.3f}, {z2:+.3f} kgf)")
 
 
 def _after_last_zero(recording: Any) -> int:

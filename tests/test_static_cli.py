@@ -257,3 +257,30 @@ def test_recording_of_a_live_session_with_zero_offset(tmp_path, capsys):
     js = json.loads(out)
     assert js["measured_mass_kg"] == pytest.approx(5.0, abs=0.02) and js["bias_step"]
     assert abs(js["beta_deg"] - unit.beta_deg) < 0.06
+
+
+def test_recording_without_stored_zero_offsets_is_zeroed_on_the_unloaded_span(tmp_path, capsys):
+    from dataclasses import replace
+
+    unit = replace(UNIT, gauge_zero_kgf=(1.2, -0.8))
+    sim = simulate_static(unit, 5.0, "standard", seed=5)
+    info = Info(unit.serial, unit.hw_rev, *unit.fw, unit.rate_hz, unit.model)
+    cal = factory_calibration(unit)  # β, R, r set; no zero offsets stored
+    assert not cal.valid & CalibrationValid.ZERO
+    path = tmp_path / "raw-zeros.bin"
+    path.write_bytes(encode(info) + encode(cal) + encode_samples(sim.samples))
+    code, out, err = run(["static", str(path), "--mass", "5", "--json", "--db",
+                          str(tmp_path / "u.sqlite3")], capsys)
+    assert code == 0, err
+    js = json.loads(out)
+    assert js["passed"]
+    assert abs(js["measured_mass_kg"] - 5.0) < 0.02
+    assert abs(js["alpha_true_deg"] - unit.alpha_deg) < 0.06
+    assert any("zeroed the gauges on the unloaded span" in w for w in js["warnings"])
+
+    # a unit that claims stored zeros is taken at its word: the offsets stay in
+    claimed = replace(cal, valid=cal.valid | CalibrationValid.ZERO)
+    path.write_bytes(encode(info) + encode(claimed) + encode_samples(sim.samples))
+    code, out, _ = run(["static", str(path), "--mass", "5", "--json", "--db",
+                        str(tmp_path / "u.sqlite3")], capsys)
+    assert code == 1 and not json.loads(out)["checks"]["mass"]["passed"]
