@@ -43,14 +43,26 @@ def fail(message: str, code: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Entry point of the console script."""
+    """Entry point of the console script.
+
+    Parse errors become one line too (``pedalcal: ...``, exit 2), like our own
+    usage errors, and Ctrl-C outside the commands that handle it is exit 130.
+    """
     try:
-        app(args=argv, prog_name="pedalcal", standalone_mode=True)
+        rv = app(args=argv, prog_name="pedalcal", standalone_mode=False)
+    except typer.TyperException as exc:  # the parser's errors (usage: exit 2)
+        ctx = getattr(exc, "ctx", None)
+        if type(exc).__name__ == "NoArgsIsHelpError":  # `pedalcal` alone: the help
+            print(exc.format_message(), file=sys.stderr)
+            raise SystemExit(exc.exit_code) from None
+        text = " ".join(exc.format_message().split())
+        where = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
+        fail(text + where, exc.exit_code)
+    except (typer.Abort, KeyboardInterrupt):
+        fail("interrupted", 130)
     except PedalcalError as exc:
         fail(str(exc), getattr(exc, "exit_code", 3))
-    except KeyboardInterrupt:
-        fail("interrupted", 130)
-
+    raise SystemExit(rv if isinstance(rv, int) else 0)
 
 if __name__ == "__main__":
     main()

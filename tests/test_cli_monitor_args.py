@@ -111,3 +111,14 @@ def test_ports_marks_ant_sticks_and_meters(monkeypatch, capsys):
     code, out, _ = run(["ports"], capsys)
     line = next(x for x in out.splitlines() if x.startswith("/dev/ttyUSB1"))
     assert "0fcf:1008" in line and "ANT stick" in line
+
+
+@pytest.mark.parametrize("argv, text", [
+    (["monitor", "loop://", "--frobnicate"], "--frobnicate"),
+    (["estimate"], "Missing argument"),
+    (["static", "x.bin", "--mass", "abc"], "--mass"),
+])
+def test_parser_errors_are_one_line_too(argv, text, capsys):
+    code, out, err = run(argv, capsys)
+    assert code == 2 and out == ""
+    assert len(err.strip().splitlines()) == 1 and err.startswith("pedalcal: ") and text in err
