@@ -444,10 +444,22 @@ class RideSource:
         self._phase = np.concatenate(([0.0], np.cumsum(steps)))
         self._power = profile.power_w
         speed = np.where(np.isnan(profile.speed_mps), 0.85 * omega, profile.speed_mps)
-        self._speed = speed
-        # the bike's acceleration on each step of the speed profile; GPS speed is
-        # jumpy, and a bike does not brake or speed up harder than this
-        self._accel = np.clip(np.diff(speed) / np.diff(t), -4.0, 4.0)
+        # the bike's acceleration: GPS speed at 1 Hz is jumpy, and a bike's mass makes
+        # its acceleration smooth, so differentiate a 4 s moving average, interpolate it
+        # linearly (a step every second would jolt the IMU mid-revolution) and take the
+        # speed as its exact integral, as the crank phase is of the cadence
+        if len(t) > 2:
+            width = max(1, int(round(4.0 / float(np.median(np.diff(t))))))
+            pad = np.pad(speed, (width // 2, width - 1 - width // 2), mode="edge")
+            smooth = np.convolve(pad, np.ones(width) / width, mode="valid")
+            accel = np.clip(np.gradient(smooth, t), -4.0, 4.0)
+            v0 = float(smooth[0])
+        else:
+            accel, v0 = np.zeros_like(speed), float(speed[0]) if len(speed) else 0.0
+        self._accel = accel
+        self._accel_slope = np.diff(accel) / np.diff(t) if len(t) > 1 else np.zeros(0)
+        dv = 0.5 * (accel[1:] + accel[:-1]) * np.diff(t)
+        self._speed = v0 + np.concatenate(([0.0], np.cumsum(dv)))
         grade = np.nan_to_num(profile.grade_pct, nan=0.0)
         self._pitch = np.arctan(grade / 100.0)
         self._standing = profile.standing.astype(float)
@@ -498,7 +510,11 @@ class RideSource:
         power = self._interp(self._power, tc)
         w_lo = 2.0  # rad/s: below this the rider is not really pedalling
         effort = power * np.clip(omega_b / w_lo, 0.0, 1.0) / (2.0 * r_m * np.maximum(omega_b, w_lo))
-        speed = self._interp(self._speed, tc)
+        inside = (t >= 0) & (t <= self._t[-1])
+        a_slope = self._accel_slope[i]
+        a_fwd = np.where(inside, self._accel[i] + a_slope * dt, 0.0)
+        # a bike does not roll backwards: below zero the integral only means it stopped
+        speed = np.maximum(self._speed[i] + self._accel[i] * dt + 0.5 * a_slope * dt**2, 0.0)
         riding = (omega_b > 0.05) | (speed > 0.5)
         leg = np.where(riding, self.leg_kgf * G_MPS2, 0.0)
         # the leg's mass (leg_kgf) rides on the pedal's circle: m·ω²·R outward
@@ -507,7 +523,6 @@ class RideSource:
 
         # the bike: pitch on a grade, forward acceleration, lean in bends
         pitch = self._interp(self._pitch, tc)
-        a_fwd = np.where((t >= 0) & (t <= self._t[-1]), self._accel[i], 0.0)
         lean = np.zeros(n)
         lean_rate = np.zeros(n)
         a_lat = np.zeros(n)
