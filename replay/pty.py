@@ -48,11 +48,14 @@ class PtyServer:
     backlog_bytes : int
         Bytes kept for a host that reads slowly; beyond that the unit drops
         samples (and counts them in STATUS ``dropped``), as the firmware would.
+    drain_s : float
+        After ``duration_s``, how long to wait for a host to take what is still
+        queued before calling it done (nobody may be reading any more).
     """
 
     def __init__(self, meter: FakeMeter, speed: float = 1.0, duration_s: float | None = None,
                  link_dir: str | Path | None = None, tick_s: float = 0.02,
-                 backlog_bytes: int = 1 << 16) -> None:
+                 backlog_bytes: int = 1 << 16, drain_s: float = 2.0) -> None:
         if speed <= 0:
             raise UsageError("speed must be positive")
         self.meter = meter
@@ -60,6 +63,7 @@ class PtyServer:
         self.duration_s = duration_s
         self.tick_s = float(tick_s)
         self.backlog_bytes = int(backlog_bytes)
+        self.drain_s = float(drain_s)
         self._link_dir = Path(link_dir) if link_dir is not None else None
         self._own_dir = False
         self._path: Path | None = None
@@ -196,11 +200,14 @@ class PtyServer:
         try:
             real0 = time.monotonic()
             sim0 = self.meter.t_true_s
+            finished_at = None  # real time the last sample of duration_s was made
             while not self._stop.is_set():
                 master = self._master
-                # sleep until the next sample is due (or the host writes), at most a tick
+                # sleep until the next sample is due (or the host writes), at most a tick;
+                # once the duration is served there is nothing due: just tick
                 due = real0 + (self.meter.next_sample_s - sim0) / self.speed - time.monotonic()
-                wait_s = min(self.tick_s, max(0.0, due))
+                wait_s = self.tick_s if finished_at is not None else min(self.tick_s,
+                                                                         max(0.0, due))
                 if master is not None:
                     try:
                         readable, _, _ = select.select([master], [], [], wait_s)
@@ -218,8 +225,12 @@ class PtyServer:
                     out = self.meter.advance(max(0.0, target - self.meter.t_true_s))
                     self._send(out)
                     if self.duration_s is not None and \
-                            self.meter.t_true_s >= sim0 + self.duration_s and not self._backlog:
-                        self._done.set()
+                            self.meter.t_true_s >= sim0 + self.duration_s:
+                        finished_at = finished_at or time.monotonic()
+                        # done once the host has it all, or when nobody reads any more
+                        if not self._backlog or \
+                                time.monotonic() - finished_at > self.drain_s:
+                            self._done.set()
         except BaseException as exc:  # surface it to whoever waits, do not die silently
             self.error = exc
             raise

@@ -133,3 +133,19 @@ def test_what_the_pty_carries_is_what_the_physics_made():
                     dtype=sim.samples.dtype)
     np.testing.assert_array_equal(rows, sim.samples[first:])
     assert dec.stats.errors == {} and dec.stats.lost_samples == 0
+
+
+def test_duration_ends_serving_even_when_nobody_reads():
+    """A host that went away must not keep the server (and a core) busy for ever."""
+    profile = synthetic_profile([("steady", 120, 90, 250)], jitter=False)
+    meter = FakeMeter(UnitParams(), profile, seed=1)
+    server = PtyServer(meter, speed=200.0, duration_s=60.0, drain_s=0.3)
+    server.start()
+    try:
+        # 60 s of samples is far more than the pty and the backlog hold: nobody reads
+        t0 = time.process_time()
+        assert server.wait(10.0), "the server never finished"
+        assert server.bytes_lost > 0 and meter.t_true_s >= 60.0
+        assert time.process_time() - t0 < 5.0  # it made the samples, it did not spin
+    finally:
+        server.stop()
