@@ -49,7 +49,6 @@ def list_units(db: DbOpt = None, json_out: JsonOpt = False) -> None:
     """One line per unit: its latest measurement."""
     import json
 
-    from rich.console import Console
     from rich.table import Table
 
     from .db import format_serial
@@ -62,14 +61,14 @@ def list_units(db: DbOpt = None, json_out: JsonOpt = False) -> None:
     table = Table(show_header=True)
     for col in ("serial", "model", "fw", "latest (UTC)", "n", "α_true °", "β °",
                 "result", "written"):
-        table.add_column(col)
+        table.add_column(col, no_wrap=True)
     for u in units:
         r = u["latest"]
         table.add_row(format_serial(r.serial), r.model or "-", r.firmware or "-",
                       r.time_utc[:19].replace("T", " "),
                       str(u["measurements"]), _angle(r.alpha_true_deg), _angle(r.beta_deg),
                       _mark(r.passed), "yes" if r.written else "no")
-    Console(highlight=False).print(table)
+    _console().print(table)
 
 
 @units_app.command("show")
@@ -78,7 +77,6 @@ def show(serial: Annotated[str, typer.Argument(help="Serial: 0x00ABCDEF, hex dig
     """Every measurement of one unit, oldest first."""
     import json
 
-    from rich.console import Console
     from rich.table import Table
 
     from .db import format_serial, parse_serial
@@ -91,14 +89,14 @@ def show(serial: Annotated[str, typer.Argument(help="Serial: 0x00ABCDEF, hex dig
     if json_out:
         print(json.dumps({"serial": number, "measurements": [r.to_json() for r in records]}))
         return
-    console = Console(highlight=False)
+    console = _console()
     first = records[-1]
     console.print(f"unit {format_serial(number)}  {first.model or ''}  firmware "
                   f"{first.firmware or '-'}: {len(records)} measurements")
     table = Table(show_header=True)
     for col in ("time (UTC)", "station", "operator", "kg", "α_true °", "β °", "bias",
                 "result", "written"):
-        table.add_column(col)
+        table.add_column(col, no_wrap=True)
     for r in records:
         failed = ", ".join(k for k, c in r.checks.items() if not c.get("passed", False))
         table.add_row(r.time_utc[:19].replace("T", " "), r.station or "-", r.operator or "-",
@@ -121,3 +119,12 @@ def export(file: Annotated[Path, typer.Argument(help="The CSV file to write.")],
         raise UsageError(f"{file}: export writes a .csv file")
     n = _db(db).export_csv(file)
     Console(stderr=True).print(f"{n} measurements written to {file}")
+
+
+def _console():
+    """Rich console; piped output gets wide lines instead of 80 columns cut short."""
+    import sys
+
+    from rich.console import Console
+
+    return Console(highlight=False, width=None if sys.stdout.isatty() else 200)
