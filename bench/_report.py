@@ -32,3 +32,15 @@ def write_section(page: str, section: str, markdown: str) -> Path:
     )
     path.write_text(text, encoding="utf-8")
     return path
+
+
+def best_of(n: int, fn) -> float:
+    """The shortest of ``n`` wall-clock timings of ``fn()``, seconds."""
+    import time
+
+    times = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)

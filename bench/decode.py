@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _report import markdown_table, write_section  # noqa: E402
+from _report import best_of, markdown_table, write_section  # noqa: E402
 
 from pedalcal.gateway.dispatch import Listener  # noqa: E402
 from pedalcal.gateway.gateway import Gateway  # noqa: E402
@@ -43,15 +43,6 @@ def four_hour_capture(hours: float) -> bytes:
 
     meter = FakeMeter(source=load_profile(RIDES_DIR / "elemnt-outdoor-6h.csv"), seed=1)
     return capture_bytes(meter, hours * 3600.0)
-
-
-def best_of(n: int, fn) -> float:
-    times = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def bench_decode(hours: float) -> list[list[object]]:
@@ -132,9 +123,11 @@ class BareReader:
                 self.bytes += len(os.read(self.fd, 65536))
 
 
-def bench_floor(seconds: float) -> list[object]:
-    """CPU of a bare select-and-read loop on the same 100 Hz stream."""
-    n = int(seconds * 100)
+def _pty_writer(n: int):
+    """A pty with a writer process ready to send ``n`` frames at 100 Hz once started.
+
+    Returns ``(master, slave, start_event, receiving_end, process)``.
+    """
     master, slave = os.openpty()
     tty.setraw(master)
     ctx = mp.get_context("fork")
@@ -142,6 +135,13 @@ def bench_floor(seconds: float) -> list[object]:
     recv, send = ctx.Pipe(duplex=False)
     proc = ctx.Process(target=_writer, args=(master, n, 0.01, start, send))
     proc.start()
+    return master, slave, start, recv, proc
+
+
+def bench_floor(seconds: float) -> list[object]:
+    """CPU of a bare select-and-read loop on the same 100 Hz stream."""
+    n = int(seconds * 100)
+    master, slave, start, recv, proc = _pty_writer(n)
     reader = BareReader(os.ttyname(slave))
     reader.thread.start()
     ru0, w0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
@@ -160,13 +160,7 @@ def bench_floor(seconds: float) -> list[object]:
 
 def bench_latency(seconds: float, extra_listeners) -> list[object]:
     n = int(seconds * 100)
-    master, slave = os.openpty()
-    tty.setraw(master)
-    ctx = mp.get_context("fork")
-    start = ctx.Event()
-    recv, send = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_writer, args=(master, n, 0.01, start, send))
-    proc.start()
+    master, slave, start, recv, proc = _pty_writer(n)
     arrivals = Arrivals(n)
     listeners = [arrivals] + [make() for make in extra_listeners]
     gw = Gateway(os.ttyname(slave), listeners=listeners)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _report import markdown_table, write_section  # noqa: E402
+from _report import best_of, markdown_table, write_section  # noqa: E402
 
 RIDE = Path("/work/shared/data/rides/elemnt-outdoor-6h.csv")
 
@@ -56,15 +56,6 @@ def write_live_like(data: bytes, path: Path, t0: float = 1_700_000_000.0) -> tup
                     sink.flush()  # the flusher's once-a-second chunk, in data time
     sink.stop()
     return time.perf_counter() - start, len(frames) - 1
-
-
-def best_of(fn, repeat: int = 2) -> float:
-    best = float("inf")
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
 
 
 def live_rerun_cpu(data: bytes, seconds: float, tmp: Path) -> float:
@@ -138,8 +129,8 @@ def main() -> None:
         rows.append(["file size", label, f"{mb_mcap:.0f} MB .mcap",
                      f"{mb_bin:.0f} MB .bin"])
 
-        t_bin = best_of(lambda: read_recording(bin_path))
-        t_mcap = best_of(lambda: read_recording(mcap_path))
+        t_bin = best_of(2, lambda: read_recording(bin_path))
+        t_mcap = best_of(2, lambda: read_recording(mcap_path))
         rec = read_recording(mcap_path)
         assert len(rec.table) == n
         rows.append(["read .bin (read_recording)", label, f"{t_bin:.2f} s", ""])

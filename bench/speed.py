@@ -24,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _report import markdown_table, write_section  # noqa: E402
+from _report import best_of, markdown_table, write_section  # noqa: E402
 
 from pedalcal.estimator import Geometry, OnlineEstimator, estimate  # noqa: E402
 from pedalcal.gateway.inputs import read_recording  # noqa: E402
@@ -68,15 +68,6 @@ def run_estimate(path: Path, method: str) -> None:
     cal = rec.calibration
     estimate(rec.table, Geometry(cal.beta_deg, cal.crank_length_mm, cal.imu_offset_mm),
              method=method)
-
-
-def best_of(n: int, fn) -> float:
-    times = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def main(argv: list[str] | None = None) -> int:
