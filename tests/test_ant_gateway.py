@@ -7,12 +7,11 @@ import pytest
 
 from pedalcal.gateway import cli_ant
 from pedalcal.gateway.ant import (
-    KEY_ENV,
     AntGateway,
 )
-from pedalcal.gateway.dispatch import Listener
 from pedalcal.gateway.errors import CommandTimeout, LinkError
 from pedalcal.gateway.inputs import read_recording
+from pedalcal.gateway.sinks.memory import MemorySink
 from pedalcal.protocol import Info, Sample
 from pedalcal.protocol import antplus as ap
 from pedalcal.replay.fake_ant import (
@@ -27,34 +26,11 @@ KEY = bytes.fromhex(KEY_HEX)
 STEADY = segments_track([("steady", 600, 90, 250)])
 
 
-class Recorder(Listener):
-    def __init__(self):
-        self.events, self.messages, self.raw = [], [], bytearray()
-
-    def on_event(self, event):
-        self.events.append(event)
-
-    def on_message(self, message, t_host_s):
-        self.messages.append(message)
-
-    def on_raw(self, data, t_host_s):
-        self.raw += data
-
-    def kinds(self):
-        return [e.kind for e in self.events]
-
-
-@pytest.fixture(autouse=True)
-def _no_user_config(tmp_path, monkeypatch):
-    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "config"))
-    monkeypatch.delenv(KEY_ENV, raising=False)
-
-
 @contextlib.contextmanager
 def running(track=STEADY, link=None, speed=6.0, gw_kwargs=None, **stick_kwargs):
     stick = FakeAntStick(track, link, network_key=KEY, speed=speed, **stick_kwargs)
     path = stick.start()
-    rec = Recorder()
+    rec = MemorySink()
     gw = AntGateway(path, listeners=[rec], network_key=KEY, **(gw_kwargs or {}))
     try:
         gw.start()
@@ -267,7 +243,7 @@ def test_capture_blanks_an_echoed_key(tmp_path):
 def test_stick_unplugged_is_reported():
     stick = FakeAntStick(STEADY, network_key=KEY, speed=8)
     path = stick.start()
-    rec = Recorder()
+    rec = MemorySink()
     gw = AntGateway(path, listeners=[rec], network_key=KEY)
     try:
         gw.start()
@@ -280,3 +256,37 @@ def test_stick_unplugged_is_reported():
     finally:
         gw.stop()
         stick.stop()
+
+
+def test_static_procedure_through_the_tunnel():
+    """The hung-mass procedure works over an ANT stick: commands and samples in bursts."""
+    from pedalcal.estimator.geometry import wrap_deg
+    from pedalcal.gateway.static import Operator, run_static_live
+    from pedalcal.replay.meter import FakeMeter
+    from pedalcal.replay.physics import StaticScenario, UnitParams
+
+    unit = UnitParams(alpha_deg=-31.7, beta_deg=0.9)
+    meter = FakeMeter(unit, StaticScenario(5.0, (("unloaded", 1e6),), turn_period_s=5.0), seed=1)
+    play = {"unload": "unloaded", "hold_still": "unloaded", "hang": "hanging_still"}
+
+    class Bench(Operator):
+        def __init__(self, stick):
+            self.stick, self.asked = stick, []
+
+        def say(self, text, level="info"):
+            pass
+
+        def ask(self, step, text):
+            self.asked.append(step)
+            if step in play:
+                self.stick.set_phase(play[step])
+
+    with running(segments_track([("coast", 1e6)]), meter, speed=8) as (stick, gw, rec):
+        assert gw.wait_for(lambda: gw.paired_device is not None, 10)
+        out = run_static_live(gw, 5.0, still_s=3.0, bias_turn=False, operator=Bench(stick),
+                              timeout_s=20)
+    r = out.result
+    assert r.passed, r.failures
+    assert abs(wrap_deg(r.alpha_true_deg - unit.alpha_deg)) < 5 * r.alpha_true_sigma_deg + 0.01
+    assert r.serial == unit.serial
+    assert any(e.kind == "static_result" for e in rec.events)

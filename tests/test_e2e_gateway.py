@@ -10,10 +10,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pedalcal.gateway.dispatch import Listener
 from pedalcal.gateway.gateway import Gateway
 from pedalcal.gateway.sinks.capture import CaptureSink
 from pedalcal.gateway.sinks.console import ConsoleSink
+from pedalcal.gateway.sinks.memory import MemorySink
 from pedalcal.protocol import (
     Calibration,
     GetCalibration,
@@ -33,27 +33,6 @@ STEADY = [("steady", 120.0, 90.0, 200.0)]
 def ride_meter(seed=7, **kw):
     unit = UnitParams(alpha_deg=63.0, clock_ppm=40.0)
     return FakeMeter(unit, synthetic_profile(STEADY, seed=seed, jitter=False), seed=seed, **kw)
-
-
-class Recorder(Listener):
-    def __init__(self):
-        self.raw = bytearray()
-        self.messages = []
-        self.timed = []
-        self.events = []
-
-    def on_raw(self, data, t_host_s):
-        self.raw += data
-
-    def on_message(self, message, t_host_s):
-        self.messages.append(message)
-        self.timed.append((message, t_host_s))
-
-    def on_event(self, event):
-        self.events.append(event)
-
-    def samples(self):
-        return [m for m in self.messages if isinstance(m, Sample)]
 
 
 @pytest.fixture
@@ -87,7 +66,7 @@ def assert_same_samples(got, ref):
 
 def test_what_was_sent_is_what_was_decoded(served):
     server = served(ride_meter(), speed=5.0)
-    rec = Recorder()
+    rec = MemorySink()
     console = ConsoleSink()
     gw = Gateway(server.path, listeners=[rec, console], reconnect_s=0.2)
     gw.start()
@@ -110,7 +89,7 @@ def test_what_was_sent_is_what_was_decoded(served):
 
 def test_clock_maps_device_time_to_when_it_was_read(served):
     server = served(ride_meter(), speed=1.0)
-    rec = Recorder()
+    rec = MemorySink()
     gw = Gateway(server.path, listeners=[rec])
     gw.start()
     try:
@@ -126,7 +105,7 @@ def test_clock_maps_device_time_to_when_it_was_read(served):
 
 def test_faults_are_counted_and_survived(served):
     server = served(ride_meter(), speed=2.0)
-    rec = Recorder()
+    rec = MemorySink()
     gw = Gateway(server.path, listeners=[rec])
     gw.start()
     try:
@@ -159,7 +138,7 @@ def test_faults_are_counted_and_survived(served):
 
 def test_unplugged_port_is_reopened_and_the_gap_counted(served, tmp_path):
     server = served(ride_meter(), speed=1.0)
-    rec = Recorder()
+    rec = MemorySink()
     cap = CaptureSink(tmp_path / "ride.bin")
     gw = Gateway(server.path, listeners=[rec, cap], reconnect_s=0.3)
     gw.start()

@@ -15,11 +15,11 @@ import tty
 import pytest
 
 from pedalcal.gateway.commands import CommandClient
-from pedalcal.gateway.dispatch import Event, Listener
 from pedalcal.gateway.errors import CommandTimeout, DeviceError, LinkError, UsageError
 from pedalcal.gateway.gateway import Gateway
 from pedalcal.gateway.link import LinkLost, SerialLink
 from pedalcal.gateway.sinks.capture import CaptureSink
+from pedalcal.gateway.sinks.memory import MemorySink
 from pedalcal.protocol import (
     Ack,
     AckResult,
@@ -156,38 +156,6 @@ def sample(seq: int, t_us: int | None = None) -> Sample:
                   360_000, 0)
 
 
-class Recorder(Listener):
-    """Keeps everything it is given; `seen` wakes waiters."""
-
-    def __init__(self):
-        self.raw = bytearray()
-        self.messages = []
-        self.events: list[Event] = []
-        self.started = 0
-        self.stopped = 0
-
-    def on_start(self, gateway):
-        self.started += 1
-
-    def on_raw(self, data, t_host_s):
-        self.raw += data
-
-    def on_message(self, message, t_host_s):
-        self.messages.append(message)
-
-    def on_event(self, event):
-        self.events.append(event)
-
-    def stop(self):
-        self.stopped += 1
-
-    def samples(self):
-        return [m for m in self.messages if isinstance(m, Sample)]
-
-    def kinds(self):
-        return [e.kind for e in self.events]
-
-
 @pytest.fixture
 def unit(tmp_path):
     r = Responder(tmp_path)
@@ -240,7 +208,7 @@ def test_constructor_opens_nothing(tmp_path):
 
 def test_connect_asks_info_and_calibration_and_passes_bytes_through(unit):
     path = unit.start()
-    rec = Recorder()
+    rec = MemorySink()
     gw = make_gateway(path, rec)
     gw.start()
     try:
@@ -278,7 +246,7 @@ def test_start_stream_sends_set_stream(unit):
 def test_silent_unit_is_a_warning_not_an_error(tmp_path):
     r = Responder(tmp_path, ignore=1000)
     path = r.start()
-    rec = Recorder()
+    rec = MemorySink()
     gw = make_gateway(path, rec)
     try:
         gw.start(hello_timeout_s=3)
@@ -408,7 +376,7 @@ def test_unplug_reconnects_and_counts_the_gap(unit, tmp_path, scheme):
     path = unit.start()
     if scheme:
         path = f"{scheme}{path}?file={tmp_path / 'spy.txt'}"
-    rec = Recorder()
+    rec = MemorySink()
     cap = CaptureSink(tmp_path / "c.bin")
     gw = make_gateway(path, rec, cap)
     gw.start()
@@ -444,7 +412,7 @@ def test_unplug_reconnects_and_counts_the_gap(unit, tmp_path, scheme):
 
 def test_unit_restarted_during_unplug_keeps_device_time_monotonic(unit):
     path = unit.start()
-    rec = Recorder()
+    rec = MemorySink()
     gw = make_gateway(path, rec)
     gw.start()
     try:
@@ -468,7 +436,7 @@ def test_unit_restarted_during_unplug_keeps_device_time_monotonic(unit):
 
 def test_joining_mid_frame_is_not_a_wire_error(tmp_path):
     r = Responder(tmp_path, ignore=1000)  # silent to commands: only what the test sends
-    rec = Recorder()
+    rec = MemorySink()
     gw = make_gateway(r.start(), rec)
     gw.start(hello_timeout_s=0)
     try:
@@ -486,7 +454,7 @@ def test_joining_mid_frame_is_not_a_wire_error(tmp_path):
 
 
 def test_reader_failure_is_reported_not_silent(unit):
-    rec = Recorder()
+    rec = MemorySink()
     gw = make_gateway(unit.start(), rec)
     gw.start()
     try:
@@ -519,7 +487,7 @@ def test_socket_url_and_its_disconnect(tmp_path):
 
     t = threading.Thread(target=serve, daemon=True)
     t.start()
-    rec = Recorder()
+    rec = MemorySink()
     gw = make_gateway(f"socket://127.0.0.1:{port}", rec, reconnect_s=5)
     gw.start(hello_timeout_s=0)
     try:
