@@ -38,7 +38,7 @@ from pedalcal.protocol import (
 )
 from pedalcal.protocol import antplus as ap
 
-from .dispatch import Dispatcher, Event, Listener
+from .dispatch import Dispatcher, Event, Listener, ReaderGateway
 from .errors import CommandTimeout, DeviceError, InputError, LinkError, UsageError
 
 log = logging.getLogger(__name__)
@@ -183,7 +183,7 @@ class _Capture:
 # --- the gateway -------------------------------------------------------------------------
 
 
-class AntGateway:
+class AntGateway(ReaderGateway):
     """An ANT stick on a serial port, paired with the unit's Bicycle Power channel.
 
     Parameters
@@ -310,24 +310,9 @@ class AntGateway:
             self._capture.close()
         self.dispatcher.stop()
 
-    def __enter__(self) -> AntGateway:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
-
     @property
     def lost_samples(self) -> int:
         return self.decoder.stats.lost_samples
-
-    def wait_for(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
-        """Wait until ``predicate()`` is true (checked on every message), or time out."""
-        with self._cond:
-            return self._cond.wait_for(predicate, timeout_s)
 
     def event(self, kind: str, text: str, level: str = "info", **data: Any) -> None:
         """Send an event to every listener."""

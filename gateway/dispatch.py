@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -120,3 +121,38 @@ class Dispatcher:
                     other.on_event(ev)
                 except Exception:  # noqa: BLE001
                     pass
+
+
+class ReaderGateway:
+    """What every gateway shares: a reader thread, ``wait_for``, a context manager.
+
+    Subclasses set ``_thread`` (in ``start()``) and ``_cond`` (a Condition the
+    reader notifies after every message and event), and define ``start``/``stop``.
+    """
+
+    _thread: threading.Thread | None = None
+    _cond: threading.Condition
+
+    def start(self) -> ReaderGateway:  # pragma: no cover - every gateway defines it
+        raise NotImplementedError
+
+    def stop(self) -> None:  # pragma: no cover
+        raise NotImplementedError
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def wait_for(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        """Wait until ``predicate()`` is true, re-checked after every message and event.
+
+        Returns the last value of the predicate (False on timeout).
+        """
+        with self._cond:
+            return bool(self._cond.wait_for(predicate, timeout_s))

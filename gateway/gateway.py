@@ -40,7 +40,7 @@ from pedalcal.protocol import (
 
 from .clock import DeviceClock
 from .commands import CommandClient
-from .dispatch import Dispatcher, Event, Listener
+from .dispatch import Dispatcher, Event, Listener, ReaderGateway
 from .errors import GatewayError, LinkError
 from .link import DEFAULT_BAUD, LinkLost, SerialLink
 
@@ -78,7 +78,7 @@ class _Hello:
     next_s: float = 0.0
 
 
-class Gateway:
+class Gateway(ReaderGateway):
     """The live gateway to one unit.
 
     Parameters
@@ -171,28 +171,10 @@ class Gateway:
         self.connected.clear()
         self.dispatcher.stop()
 
-    def __enter__(self) -> Gateway:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
-
     @property
     def lost_samples(self) -> int:
         """Samples lost on the wire (sequence gaps) plus those lost while unplugged."""
         return self.decoder.stats.lost_samples + self.stats.gap_lost_samples
-
-    def wait_for(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
-        """Wait until ``predicate()`` is true, re-checked after every message and event.
-
-        Returns the last value of the predicate (False on timeout).
-        """
-        with self._cond:
-            return bool(self._cond.wait_for(predicate, timeout_s))
 
     def event(self, kind: str, text: str, level: str = "info", **data: Any) -> None:
         """Send a gateway event to every listener (from the reader thread or a procedure)."""
