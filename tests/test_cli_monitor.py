@@ -12,7 +12,6 @@ import time
 
 import pytest
 
-from pedalcal.gateway.cli import main
 from pedalcal.protocol import decode_capture
 from pedalcal.replay.meter import FakeMeter
 from pedalcal.replay.physics import UnitParams
@@ -22,13 +21,6 @@ from pedalcal.replay.pty import PtyServer
 KEYS = {"frames", "errors", "lost_samples", "duration_s", "alpha_deg", "sigma_deg",
         "mean_power_w"}
 
-
-def run(argv, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    out = capsys.readouterr()
-    code = exc.value.code
-    return (0 if code is None else code), out.out, out.err
 
 
 @pytest.fixture
@@ -41,10 +33,10 @@ def server():
     s.stop()
 
 
-def test_monitor_json_and_capture(server, tmp_path, capsys):
+def test_monitor_json_and_capture(cli, server, tmp_path):
     cap = tmp_path / "ride.bin"
-    code, out, err = run(["monitor", server.path, "--duration", "2", "--json",
-                          "--capture", str(cap)], capsys)
+    code, out, err = cli(["monitor", server.path, "--duration", "2", "--json",
+                          "--capture", str(cap)])
     assert code == 0, err
     data = json.loads(out)  # stdout is one JSON object and nothing else
     assert set(data) == KEYS
@@ -59,12 +51,12 @@ def test_monitor_json_and_capture(server, tmp_path, capsys):
     assert decode_capture(cap.read_bytes()).stats.frames == data["frames"]
 
 
-def test_monitor_mcap_records_what_was_decoded(server, tmp_path, capsys):
+def test_monitor_mcap_records_what_was_decoded(cli, server, tmp_path):
     from pedalcal.gateway.inputs import read_recording
 
     log = tmp_path / "ride.mcap"
-    code, out, err = run(["monitor", server.path, "--duration", "1.5", "--json",
-                          "--mcap", str(log)], capsys)
+    code, out, err = cli(["monitor", server.path, "--duration", "1.5", "--json",
+                          "--mcap", str(log)])
     assert code == 0, err
     data = json.loads(out)
     rec = read_recording(log)
@@ -72,15 +64,15 @@ def test_monitor_mcap_records_what_was_decoded(server, tmp_path, capsys):
     assert rec.info is not None and rec.info.serial == 0x00ABCDEF
 
 
-def test_human_summary(server, capsys):
-    code, out, err = run(["monitor", server.path, "--duration", "1"], capsys)
+def test_human_summary(cli, server):
+    code, out, err = cli(["monitor", server.path, "--duration", "1"])
     assert code == 0, err
     assert "pedalcal monitor summary" in out and "lost samples" in out
     assert "connected" in err  # without a terminal, events are lines on stderr
 
 
-def test_demo_runs(capsys):
-    code, out, err = run(["demo", "--duration", "1.5", "--json"], capsys)
+def test_demo_runs(cli):
+    code, out, err = cli(["demo", "--duration", "1.5", "--json"])
     assert code == 0, err
     data = json.loads(out)
     assert set(data) == KEYS and data["frames"]["sample"] > 100

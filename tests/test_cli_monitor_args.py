@@ -8,15 +8,6 @@ from types import SimpleNamespace
 import pytest
 
 from pedalcal.gateway import ports as ports_mod
-from pedalcal.gateway.cli import main
-
-
-def run(argv, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    out = capsys.readouterr()
-    code = exc.value.code
-    return (0 if code is None else code), out.out, out.err
 
 
 @pytest.mark.parametrize("argv, text", [
@@ -34,16 +25,16 @@ def run(argv, capsys):
     (["monitor", "loop://", "--device", "12345"], "goes with --ant"),
     (["device", "info", "loop://", "--device", "7"], "goes with --ant"),
 ])
-def test_bad_usage_is_one_line_and_exit_2(argv, text, capsys):
-    code, out, err = run(argv, capsys)
+def test_bad_usage_is_one_line_and_exit_2(cli, argv, text):
+    code, out, err = cli(argv)
     assert code == 2
     assert text in err
     assert len(err.strip().splitlines()) == 1 and err.startswith("pedalcal: ")
     assert out == ""
 
 
-def test_unknown_option_is_exit_2(capsys):
-    code, _, err = run(["monitor", "loop://", "--frobnicate"], capsys)
+def test_unknown_option_is_exit_2(cli):
+    code, _, err = cli(["monitor", "loop://", "--frobnicate"])
     assert code == 2
 
 
@@ -52,9 +43,9 @@ def test_unknown_option_is_exit_2(capsys):
     ["device", "info", "/dev/pedalcal-no-such-port"],
     ["monitor", "socket://127.0.0.1:1", "--duration", "1", "--json"],
 ])
-def test_port_that_cannot_open_is_one_line_and_exit_3(argv, tmp_path, capsys, monkeypatch):
+def test_port_that_cannot_open_is_one_line_and_exit_3(cli, argv, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    code, out, err = run(argv, capsys)
+    code, out, err = cli(argv)
     assert code == 3
     assert err.startswith("pedalcal: cannot open ")
     assert len(err.strip().splitlines()) == 1
@@ -62,15 +53,15 @@ def test_port_that_cannot_open_is_one_line_and_exit_3(argv, tmp_path, capsys, mo
     assert list(tmp_path.iterdir()) == []  # no file was created for a port that is not there
 
 
-def test_capture_not_created_when_port_fails(tmp_path, capsys):
+def test_capture_not_created_when_port_fails(cli, tmp_path):
     cap = tmp_path / "c.bin"
-    code, _, _ = run(["monitor", str(tmp_path / "nope"), "--capture", str(cap)], capsys)
+    code, _, _ = cli(["monitor", str(tmp_path / "nope"), "--capture", str(cap)])
     assert code == 3 and not cap.exists()
 
 
-def test_silent_port_is_exit_3_with_json(capsys):
+def test_silent_port_is_exit_3_with_json(cli):
     # loop:// echoes our own commands back: frames of host commands, never a unit
-    code, out, err = run(["monitor", "loop://", "--duration", "1.2", "--json"], capsys)
+    code, out, err = cli(["monitor", "loop://", "--duration", "1.2", "--json"])
     data = json.loads(out)
     assert set(data) == {"frames", "errors", "lost_samples", "duration_s", "alpha_deg",
                          "sigma_deg", "mean_power_w"}
@@ -88,7 +79,7 @@ def fake_port(device, vid, pid, description="", manufacturer=None, product=None)
                            serial_number="123")
 
 
-def test_ports_marks_ant_sticks_and_meters(monkeypatch, capsys):
+def test_ports_marks_ant_sticks_and_meters(cli, monkeypatch):
     found = [
         fake_port("/dev/ttyUSB1", 0x0FCF, 0x1008, "ANT USB-m Stick"),
         fake_port("/dev/ttyUSB0", 0x0403, 0x6001, "FT232R USB UART"),
@@ -103,12 +94,12 @@ def test_ports_marks_ant_sticks_and_meters(monkeypatch, capsys):
     kinds = {p.device: p.kind for p in ports_mod.list_ports()}
     assert kinds == {"/dev/ttyUSB1": "ant", "/dev/ttyUSB2": "ant", "/dev/ttyUSB3": "ant",
                      "/dev/ttyUSB0": "serial", "/dev/ttyACM0": "meter", "/dev/ttyS0": ""}
-    code, out, _ = run(["ports", "--json"], capsys)
+    code, out, _ = cli(["ports", "--json"])
     assert code == 0
     rows = json.loads(out)
     assert [r["device"] for r in rows] == sorted(kinds)
     assert {r["device"]: r["vid"] for r in rows}["/dev/ttyUSB1"] == "0fcf"
-    code, out, _ = run(["ports"], capsys)
+    code, out, _ = cli(["ports"])
     line = next(x for x in out.splitlines() if x.startswith("/dev/ttyUSB1"))
     assert "0fcf:1008" in line and "ANT stick" in line
 
@@ -118,7 +109,7 @@ def test_ports_marks_ant_sticks_and_meters(monkeypatch, capsys):
     (["estimate"], "Missing argument"),
     (["static", "x.bin", "--mass", "abc"], "--mass"),
 ])
-def test_parser_errors_are_one_line_too(argv, text, capsys):
-    code, out, err = run(argv, capsys)
+def test_parser_errors_are_one_line_too(cli, argv, text):
+    code, out, err = cli(argv)
     assert code == 2 and out == ""
     assert len(err.strip().splitlines()) == 1 and err.startswith("pedalcal: ") and text in err

@@ -9,7 +9,6 @@ import threading
 
 import pytest
 
-from pedalcal.gateway.cli import main
 from pedalcal.gateway.db import UnitDB
 from pedalcal.gateway.inputs import write_csv
 from pedalcal.protocol import AckResult, CalibrationValid, Info, encode, encode_samples
@@ -21,13 +20,6 @@ UNIT = UnitParams(alpha_deg=112.5, beta_deg=-0.6, accel_bias_g=(-0.02, 0.035, 0.
 STATIC_KEYS = {"alpha_true_deg", "beta_deg", "alpha_true_sigma_deg", "beta_sigma_deg",
                "mass_kg", "measured_mass_kg", "still_s", "passed", "checks", "serial"}
 
-
-def run(argv, capsys):
-    """Run the CLI in-process; (exit code, stdout, stderr)."""
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    out = capsys.readouterr()
-    return exc.value.code, out.out, out.err
 
 
 @pytest.fixture(scope="module")
@@ -41,11 +33,11 @@ def recording(tmp_path_factory):
     return path, sim
 
 
-def test_bin_recording_json_and_database(recording, tmp_path, capsys):
+def test_bin_recording_json_and_database(cli, recording, tmp_path):
     path, _ = recording
     db = tmp_path / "units.sqlite3"
-    code, out, _ = run(["static", str(path), "--mass", "5", "--json", "--db", str(db),
-                        "--station", "line-2", "--operator", "bo"], capsys)
+    code, out, _ = cli(["static", str(path), "--mass", "5", "--json", "--db", str(db),
+                        "--station", "line-2", "--operator", "bo"])
     assert code == 0
     js = json.loads(out)  # one JSON object, nothing else on stdout
     assert STATIC_KEYS <= set(js)
@@ -60,7 +52,7 @@ def test_bin_recording_json_and_database(recording, tmp_path, capsys):
     assert rec.beta_deg == pytest.approx(js["beta_deg"]) and rec.checks == js["checks"]
 
 
-def test_csv_and_mcap_give_the_same_result(recording, tmp_path, capsys):
+def test_csv_and_mcap_give_the_same_result(cli, recording, tmp_path):
     path, sim = recording
     from pedalcal.gateway.sinks.mcap import McapSink
 
@@ -71,8 +63,8 @@ def test_csv_and_mcap_give_the_same_result(recording, tmp_path, capsys):
         sink.on_raw(path.read_bytes(), 1.0)
     results = []
     for src in (path, csv_path, mcap_path):
-        code, out, _ = run(["static", str(src), "--mass", "5", "--json", "--db",
-                            str(tmp_path / "u.db")], capsys)
+        code, out, _ = cli(["static", str(src), "--mass", "5", "--json", "--db",
+                            str(tmp_path / "u.db")])
         assert code == 0
         results.append(json.loads(out))
     for r in results[1:]:
@@ -81,10 +73,10 @@ def test_csv_and_mcap_give_the_same_result(recording, tmp_path, capsys):
     assert results[1]["serial"] is None  # the CSV does not know its unit
 
 
-def test_wrong_mass_exits_1_with_the_reason(recording, tmp_path, capsys):
+def test_wrong_mass_exits_1_with_the_reason(cli, recording, tmp_path):
     path, _ = recording
-    code, out, err = run(["static", str(path), "--mass", "4.5", "--json", "--db",
-                          str(tmp_path / "u.db")], capsys)
+    code, out, err = cli(["static", str(path), "--mass", "4.5", "--json", "--db",
+                          str(tmp_path / "u.db")])
     assert code == 1
     assert json.loads(out)["passed"] is False
     assert "declared 4.5 kg" in err and err.startswith("pedalcal: ")
@@ -92,10 +84,9 @@ def test_wrong_mass_exits_1_with_the_reason(recording, tmp_path, capsys):
     assert not rec.passed and not rec.checks["mass"]["passed"]
 
 
-def test_human_output(recording, tmp_path, capsys):
+def test_human_output(cli, recording, tmp_path):
     path, _ = recording
-    code, out, _ = run(["static", str(path), "--mass", "5", "--db", str(tmp_path / "u.db")],
-                       capsys)
+    code, out, _ = cli(["static", str(path), "--mass", "5", "--db", str(tmp_path / "u.db")])
     assert code == 0
     assert "α_true" in out and "PASSED" in out and "bias_turn" in out
 
@@ -106,35 +97,34 @@ def test_human_output(recording, tmp_path, capsys):
     (["--mass", "5", "--still", "-1"], "--still must be positive"),
     (["--mass", "5", "--write-fields", "gamma"], "--write-fields"),
 ])
-def test_bad_usage_exits_2(recording, tmp_path, capsys, argv, words):
+def test_bad_usage_exits_2(cli, recording, tmp_path, argv, words):
     path, _ = recording
-    code, _, err = run(["static", str(path), *argv, "--db", str(tmp_path / "u.db")], capsys)
+    code, _, err = cli(["static", str(path), *argv, "--db", str(tmp_path / "u.db")])
     assert code == 2 and words in err
     assert not (tmp_path / "u.db").exists()  # nothing recorded for bad usage
 
 
-def test_missing_file_exits_2(tmp_path, capsys):
-    code, _, err = run(["static", str(tmp_path / "nope.bin"), "--mass", "5", "--db",
-                        str(tmp_path / "u.db")], capsys)
+def test_missing_file_exits_2(cli, tmp_path):
+    code, _, err = cli(["static", str(tmp_path / "nope.bin"), "--mass", "5", "--db",
+                        str(tmp_path / "u.db")])
     assert code == 2 and "no such file" in err
 
 
-def test_unloaded_recording_exits_1(tmp_path, capsys):
+def test_unloaded_recording_exits_1(cli, tmp_path):
     sim = simulate_static(UNIT, 5.0, "unloaded", seed=0)
     path = tmp_path / "empty.bin"
     path.write_bytes(encode_samples(sim.samples))
-    code, _, err = run(["static", str(path), "--mass", "5", "--db", str(tmp_path / "u.db")],
-                       capsys)
+    code, _, err = cli(["static", str(path), "--mass", "5", "--db", str(tmp_path / "u.db")])
     assert code == 1 and "never loaded" in err
 
 
-def test_result_goes_into_mcap(recording, tmp_path, capsys):
+def test_result_goes_into_mcap(cli, recording, tmp_path):
     from mcap.reader import make_reader
 
     path, _ = recording
     out_mcap = tmp_path / "session.mcap"
-    code, _, _ = run(["static", str(path), "--mass", "5", "--json", "--db",
-                      str(tmp_path / "u.db"), "--mcap", str(out_mcap)], capsys)
+    code, _, _ = cli(["static", str(path), "--mass", "5", "--json", "--db",
+                      str(tmp_path / "u.db"), "--mcap", str(out_mcap)])
     assert code == 0
     with open(out_mcap, "rb") as f:
         msgs = [(ch.topic, json.loads(m.data)) for _, ch, m in make_reader(f).iter_messages()]
@@ -156,12 +146,12 @@ def _serve(tmp_path, **faults):
     return server, server.start()
 
 
-def test_live_scripted_station_writes_and_records(tmp_path, capsys):
+def test_live_scripted_station_writes_and_records(cli, tmp_path):
     server, port = _serve(tmp_path)
     db = tmp_path / "units.sqlite3"
     try:
-        code, out, err = run(["static", port, "--mass", "5", "--yes", "--json", "--write",
-                              "--db", str(db), "--timeout", "10"], capsys)
+        code, out, err = cli(["static", port, "--mass", "5", "--yes", "--json", "--write",
+                              "--db", str(db), "--timeout", "10"])
     finally:
         server.stop()
     assert code == 0, err
@@ -176,7 +166,7 @@ def test_live_scripted_station_writes_and_records(tmp_path, capsys):
     assert "Hang the 5 kg mass" in err  # the instructions still reach the station's log
 
 
-def test_live_write_rejected_exits_3_and_is_recorded(tmp_path, capsys):
+def test_live_write_rejected_exits_3_and_is_recorded(cli, tmp_path):
     server, port = _serve(tmp_path)
     done = threading.Event()
 
@@ -191,9 +181,9 @@ def test_live_write_rejected_exits_3_and_is_recorded(tmp_path, capsys):
     watcher.start()
     db = tmp_path / "units.sqlite3"
     try:
-        code, out, err = run(["static", port, "--mass", "5", "--yes", "--json", "--write",
+        code, out, err = cli(["static", port, "--mass", "5", "--yes", "--json", "--write",
                               "--no-bias-turn", "--still", "3", "--db", str(db),
-                              "--timeout", "10"], capsys)
+                              "--timeout", "10"])
     finally:
         done.set()
         server.stop()
@@ -207,33 +197,33 @@ def test_live_write_rejected_exits_3_and_is_recorded(tmp_path, capsys):
 # --- units ------------------------------------------------------------------------
 
 
-def test_units_list_show_export(recording, tmp_path, capsys, monkeypatch):
+def test_units_list_show_export(cli, recording, tmp_path, monkeypatch):
     monkeypatch.setenv("COLUMNS", "200")  # rich wraps tables to the terminal width
     path, _ = recording
     db = str(tmp_path / "u.db")
     for mass in ("5", "4.5"):
-        run(["static", str(path), "--mass", mass, "--json", "--db", db], capsys)
-    code, out, _ = run(["units", "list", "--db", db, "--json"], capsys)
+        cli(["static", str(path), "--mass", mass, "--json", "--db", db])
+    code, out, _ = cli(["units", "list", "--db", db, "--json"])
     assert code == 0
     [unit] = json.loads(out)["units"]
     assert unit["serial"] == UNIT.serial and unit["measurements"] == 2
     assert unit["latest"]["passed"] is False  # the 4.5 kg one came last
-    code, out, _ = run(["units", "show", f"0x{UNIT.serial:08X}", "--db", db, "--json"], capsys)
+    code, out, _ = cli(["units", "show", f"0x{UNIT.serial:08X}", "--db", db, "--json"])
     assert code == 0 and len(json.loads(out)["measurements"]) == 2
-    code, out, _ = run(["units", "show", f"0x{UNIT.serial:08X}", "--db", db], capsys)
+    code, out, _ = cli(["units", "show", f"0x{UNIT.serial:08X}", "--db", db])
     assert code == 0 and "FAIL (mass)" in out
-    code, _, err = run(["units", "show", "0x1", "--db", db], capsys)
+    code, _, err = cli(["units", "show", "0x1", "--db", db])
     assert code == 2 and "no measurements" in err
     out_csv = tmp_path / "units.csv"
-    code, _, _ = run(["units", "export", str(out_csv), "--db", db], capsys)
+    code, _, _ = cli(["units", "export", str(out_csv), "--db", db])
     assert code == 0
     rows = list(csv.DictReader(out_csv.open(encoding="utf-8")))
     assert len(rows) == 2 and rows[0]["serial"] == f"0x{UNIT.serial:08X}"
-    code, _, err = run(["units", "list", "--db", str(tmp_path / "none.db")], capsys)
+    code, _, err = cli(["units", "list", "--db", str(tmp_path / "none.db")])
     assert code == 2 and "no unit database" in err
 
 
-def test_recording_of_a_live_session_with_zero_offset(tmp_path, capsys):
+def test_recording_of_a_live_session_with_zero_offset(cli, tmp_path):
     """The fake firmware recorded as it ran: gauge zeros until ZERO_OFFSET, then the turn
     and the hang. Only what came after the zero is used."""
     from pedalcal.protocol import ZeroOffset
@@ -251,15 +241,15 @@ def test_recording_of_a_live_session_with_zero_offset(tmp_path, capsys):
         data += meter.advance(seconds)
     path = tmp_path / "session.bin"
     path.write_bytes(data)
-    code, out, err = run(["static", str(path), "--mass", "5", "--json", "--db",
-                          str(tmp_path / "u.db")], capsys)
+    code, out, err = cli(["static", str(path), "--mass", "5", "--json", "--db",
+                          str(tmp_path / "u.db")])
     assert code == 0, err
     js = json.loads(out)
     assert js["measured_mass_kg"] == pytest.approx(5.0, abs=0.02) and js["bias_step"]
     assert abs(js["beta_deg"] - unit.beta_deg) < 0.06
 
 
-def test_recording_without_stored_zero_offsets_is_zeroed_on_the_unloaded_span(tmp_path, capsys):
+def test_recording_without_stored_zero_offsets_is_zeroed_on_the_unloaded_span(cli, tmp_path):
     from dataclasses import replace
 
     unit = replace(UNIT, gauge_zero_kgf=(1.2, -0.8))
@@ -269,8 +259,8 @@ def test_recording_without_stored_zero_offsets_is_zeroed_on_the_unloaded_span(tm
     assert not cal.valid & CalibrationValid.ZERO
     path = tmp_path / "raw-zeros.bin"
     path.write_bytes(encode(info) + encode(cal) + encode_samples(sim.samples))
-    code, out, err = run(["static", str(path), "--mass", "5", "--json", "--db",
-                          str(tmp_path / "u.sqlite3")], capsys)
+    code, out, err = cli(["static", str(path), "--mass", "5", "--json", "--db",
+                          str(tmp_path / "u.sqlite3")])
     assert code == 0, err
     js = json.loads(out)
     assert js["passed"]
@@ -281,6 +271,6 @@ def test_recording_without_stored_zero_offsets_is_zeroed_on_the_unloaded_span(tm
     # a unit that claims stored zeros is taken at its word: the offsets stay in
     claimed = replace(cal, valid=cal.valid | CalibrationValid.ZERO)
     path.write_bytes(encode(info) + encode(claimed) + encode_samples(sim.samples))
-    code, out, _ = run(["static", str(path), "--mass", "5", "--json", "--db",
-                        str(tmp_path / "u.sqlite3")], capsys)
+    code, out, _ = cli(["static", str(path), "--mass", "5", "--json", "--db",
+                        str(tmp_path / "u.sqlite3")])
     assert code == 1 and not json.loads(out)["checks"]["mass"]["passed"]
