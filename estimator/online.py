@@ -32,7 +32,7 @@ from .robust import Fit, RobustParams, Stats, hac_factor, solve, solve_with_stil
 from .still import StillCarry, StillStats, still_blocks
 
 DEG = math.pi / 180.0
-_RING_COLS = 6  # zr, zi, yx, yy, noise weight, row index
+_RING_COLS = 7  # zr, zi, yx, yy, noise weight, row index, weight in the fit (Huber too)
 
 
 @dataclass(frozen=True)
@@ -229,58 +229,87 @@ def _add_row(st: OnlineState, z: complex, y: complex, t_end: float, p: RobustPar
         r = abs(y - fit.b - fit.c * z) * math.sqrt(w_noise / (2.0 * fit.s2)) \
             if fit.s2 > 0 else 0.0
         weight *= min(1.0, p.huber_k / r) if r > 0 else 1.0
-    if (fit is not None and st.since_reset >= p.settle_revs
-            and fit.sigma_psi_model_deg < p.jump_min_deg / 4):
+    if fit is not None and st.since_reset >= p.settle_revs:
         cz = fit.c * z
         acz2 = abs(cz) ** 2
-        if acz2 > 0:
+        mu = p.jump_min_deg * DEG
+        pred = _pred_sd_rad(st, fit, z)
+        if acz2 > 0 and pred < mu / 4:
+            # CUSUM of the angle innovation d, in log-likelihood ratio for a shift of mu.
+            # The fit's own error at this z (pred) is a persistent offset of d: it widens
+            # the reference, so the fit's uncertainty alone cannot raise a flag.
             e = y - fit.b - cz
             d = -(e * cz.conjugate()).imag / acz2  # angle innovation, rad
             sd = math.sqrt(fit.s2_across / (acz2 * w_noise))  # its noise: across c only
-            u = d / sd if sd > 0 else 0.0
-            kap = max(0.5 * p.jump_min_deg * DEG / sd, 0.75) if sd > 0 else math.inf
-            # each revolution adds at most cusum_clip: one wild revolution is no jump
-            gp, gn, sp, sn = st.cusum
-            gp = max(0.0, gp + min(u - kap, p.cusum_clip))
-            gn = max(0.0, gn + min(-u - kap, p.cusum_clip))
-            sp = idx + 1 if gp == 0.0 else sp
-            sn = idx + 1 if gn == 0.0 else sn
-            st.cusum = (gp, gn, sp, sn)
-            if gp > p.cusum_h or gn > p.cusum_h:
-                _ring_put(st, z, y, t_end, idx, w_noise)
-                st.rows_total += 1
-                _restart(st, sp if gp > p.cusum_h else sn, t_end, p)
-                return True
+            if sd > 0:
+                u = max(-p.cusum_clip, min(d / sd, p.cusum_clip))  # one wild revolution: no jump
+                lam, ref = mu / sd, (0.5 * mu + 2.0 * pred) / sd
+                gp, gn, sp, sn = st.cusum
+                gp = max(0.0, gp + lam * (u - ref))
+                gn = max(0.0, gn + lam * (-u - ref))
+                sp = idx + 1 if gp == 0.0 else sp
+                sn = idx + 1 if gn == 0.0 else sn
+                st.cusum = (gp, gn, sp, sn)
+                if gp > p.cusum_h or gn > p.cusum_h:
+                    _ring_put(st, z, y, t_end, idx, w_noise, 0.0)
+                    st.rows_total += 1
+                    _restart(st, sp if gp > p.cusum_h else sn, t_end, p)
+                    return True
     forget = math.exp(-1.0 / p.forget_revs) if p.forget_revs else 1.0
     st.stats = st.stats.add(z, y, forget, weight)
-    _ring_put(st, z, y, t_end, idx, w_noise)
+    _ring_put(st, z, y, t_end, idx, w_noise, weight)
     st.rows_total += 1
     st.since_reset += 1
     st.fit = _solve(st, p, full=False)
     return jumped
 
 
+def _pred_sd_rad(st: OnlineState, fit: Fit, z: complex) -> float:
+    """1σ of the fit's prediction ``b + c·z`` across ``c·z``, as an angle (rad).
+
+    From the revolutions' normal matrix with the bias prior (still poses left
+    out: an upper bound). Where the data confound b with c (little cadence
+    spread) ψ is uncertain but the prediction at the usual z is not.
+    """
+    s = st.stats
+    nn = s.n + fit.s2 * st.lam_b
+    det = nn * s.s_zz - abs(s.s_z) ** 2
+    acz2 = abs(fit.c * z) ** 2
+    if det <= 0 or acz2 <= 0:
+        return math.inf
+    q = (s.s_zz - 2.0 * (z * s.s_z.conjugate()).real + nn * abs(z) ** 2) / det
+    return math.sqrt(max(fit.s2_across * q, 0.0) / acz2)
+
+
 def _ring_put(st: OnlineState, z: complex, y: complex, t_end: float, idx: int,
-              weight: float = 1.0) -> None:
+              weight: float = 1.0, used: float = 1.0) -> None:
     cap = st.ring.shape[0]
     if cap:
-        st.ring[idx % cap] = (z.real, z.imag, y.real, y.imag, weight, idx)
+        st.ring[idx % cap] = (z.real, z.imag, y.real, y.imag, weight, idx, used)
 
 
 def _restart(st: OnlineState, start_idx: int, t_end: float, p: RobustParams) -> None:
     """A change of α from revolution ``start_idx`` on: refit from there, bias as prior."""
-    # the bias as it stood, with its full (residual-weighted) variance: the prior of the refit
+    ring = st.ring[np.isfinite(st.ring[:, 5])]
+    ring = ring[np.argsort(ring[:, 5])]
+    ring = ring[ring[:, 5] >= start_idx]
+    # the bias as it stood before the change, with its full (residual-weighted)
+    # variance: the prior of the refit. The revolutions since the change point went
+    # into the old sums with the old α and pulled b (a late flag, a rough road): take
+    # them out again (exact without forgetting; the ring holds the weights used).
+    if not p.forget_revs and len(ring) and ring[0, 5] == start_idx:
+        fitted = ring[ring[:, 6] > 0]  # the flagging revolution never went in
+        z = fitted[:, 0] + 1j * fitted[:, 1]
+        y = fitted[:, 2] + 1j * fitted[:, 3]
+        st.stats = st.stats.minus(Stats.from_rows(z, y, fitted[:, 6]))
     old = _solve(st, p) or st.fit
     st.jumps = (st.jumps + ((t_end, old.psi_deg),))[-16:]
     st.b0 = old.b
     st.lam_b = 1.0 / max(old.var_b, 1e-12)
     st.stats = Stats()
     st.cusum = (0.0, 0.0, st.rows_total, st.rows_total)
-    ring = st.ring[np.isfinite(st.ring[:, 5])]
-    ring = ring[np.argsort(ring[:, 5])]
-    ring = ring[ring[:, 5] >= start_idx]
     forget = math.exp(-1.0 / p.forget_revs) if p.forget_revs else 1.0
-    for zr, zi, yx, yy, w, _ in ring.tolist():
+    for zr, zi, yx, yy, w, _, _ in ring.tolist():
         st.stats = st.stats.add(complex(zr, zi), complex(yx, yy), forget, w)
     st.since_reset = int(len(ring))
     st.fit = _solve(st, p, full=False)

@@ -55,8 +55,11 @@ class RobustParams:
     bias_prior_g : 1σ of the accelerometer bias assumed before any data [0.05 G]
     forget_revs : time constant of exponential forgetting, revolutions [None: off]
     jump_min_deg : smallest change of α the detector is tuned to [1°]
-    cusum_h, cusum_clip : CUSUM threshold, and the most one revolution adds to it,
-        in σ of one revolution [16, 4]: at least 4 revolutions beyond the reference
+    cusum_h : CUSUM threshold, as the log-likelihood ratio of a jump of ``jump_min_deg``
+        against none [20; on 192 simulated 20-minute rides over all four surfaces
+        5 had a false flag at 8, none at 14 or 20]
+    cusum_clip : a revolution's angle innovation is clipped at this many σ [4]: one
+        wild revolution is no jump
     settle_revs : revolutions after a start or reset before detection runs [60]
     ring_revs : recent revolutions kept to refit from a change point [1024]
     vib_floor_g : revolutions are weighted by v0²/(v0² + vib²)·(ω_ref/ω), vib the rms
@@ -79,7 +82,7 @@ class RobustParams:
     bias_prior_g: float = 0.05
     forget_revs: float | None = None
     jump_min_deg: float = 1.0
-    cusum_h: float = 16.0
+    cusum_h: float = 20.0
     cusum_clip: float = 4.0
     settle_revs: int = 60
     ring_revs: int = 1024
@@ -127,6 +130,13 @@ class Stats:
                      f * self.s_yy + w * abs(y) ** 2, f * self.count + 1.0, q,
                      f * self.s_y2 + w * y * y, f * self.s_zy2 + w * z * y,
                      f * self.s_z2 + w * z * z, q2)
+
+    def minus(self, other: Stats) -> Stats:
+        """These sums without ``other``'s revolutions (both unforgotten)."""
+        return Stats(self.n - other.n, self.s_z - other.s_z, self.s_zz - other.s_zz,
+                     self.s_y - other.s_y, self.s_zy - other.s_zy, self.s_yy - other.s_yy,
+                     self.count - other.count, self.q - other.q, self.s_y2 - other.s_y2,
+                     self.s_zy2 - other.s_zy2, self.s_z2 - other.s_z2, self.q2 - other.q2)
 
     @staticmethod
     def from_rows(z: np.ndarray, y: np.ndarray, w: np.ndarray | None = None) -> Stats:

@@ -303,7 +303,7 @@ def test_online_memory_is_bounded():
     long, _ = ride(duration_s=1200)
     s1, _ = step(initial_state(p), short, GEO, p)
     s2, _ = step(initial_state(p), long, GEO, p)
-    assert s1.ring.shape == s2.ring.shape == (p.ring_revs, 6)
+    assert s1.ring.shape == s2.ring.shape == (p.ring_revs, 7)
     assert len(s2.jumps) == 0
 
 
