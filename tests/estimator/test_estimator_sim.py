@@ -75,6 +75,43 @@ def test_online_flags_a_knock_in_the_simulator():
     assert abs(wrap_deg(e.alpha_deg - (-38.0))) < 0.2  # 200 s of riding after the knock
 
 
+def test_online_flags_a_knock_on_gravel_where_alpha_is_uncertain():
+    # an indoor-trainer stretch on heavy gravel: little cadence spread and no stop, so the
+    # bias and α are confounded and σ of α stays above 0.25° (the detector used to wait
+    # for σ below that and never armed); the prediction at the usual cadence is sharp
+    from pedalcal.replay.road import ROADS
+
+    prof = load_profile(RIDES_DIR / "indoor-trainer-38min.csv")
+    road = ROADS["gravel"].scaled(1.4)
+    unit = unit_with_errors(1).with_(vibration_g_rms=0.0)
+    knocked = unit.with_(alpha_deg=unit.alpha_deg + 2.0)
+    first = simulate_ride(unit, part(prof, 963, 1563), seed=1, road=road).table
+    second = simulate_ride(knocked, part(prof, 1563, 1743), seed=101, road=road).table.copy()
+    t_knock = float(first["t_s"][-1])
+    second["t_s"] += t_knock + 0.01
+    table = np.concatenate([first, second])
+    est = OnlineEstimator(geometry(unit))
+    flagged, before = [], None
+    for i in range(0, len(table), 500):
+        e = est.update(table[i:i + 500])
+        if e.t_device_s <= t_knock:
+            before = e
+        if e.jump:
+            flagged.append(e.t_device_s - t_knock)
+    assert before.sigma_deg > 0.25  # the hard case
+    assert len(flagged) == 1 and 0 < flagged[0] < 60
+    err_before = wrap_deg(before.alpha_deg - unit.alpha_deg)
+    err_after = wrap_deg(e.alpha_deg - knocked.alpha_deg)
+    # the bias error is shared across the knock: after it the error is the one before,
+    # plus what 3 minutes of new riding add (without the flag it was 0.6° off the step)
+    assert abs(err_after - err_before) < 0.15
+    assert abs(err_after) < 3 * e.sigma_deg
+    # the refit's bias prior is the fit of the ride before the knock, not pulled by the
+    # revolutions between the knock and the flag
+    b_first = estimate(first, geometry(unit)).accel_bias_g
+    assert abs(est.state.b0 - complex(*b_first)) < 0.5e-3
+
+
 def test_revolutions_end_at_the_dead_centres():
     from pedalcal.estimator import RobustParams, online
     from pedalcal.estimator.revolutions import revolutions

@@ -222,3 +222,18 @@ def test_online_steps_as_before(monkeypatch):
     d_alpha = np.abs([wrap_deg(v) for v in (now[ok, 0] - before[ok, 0])])
     assert d_alpha.max() < 1e-9
     assert np.max(np.abs(now[ok, 1] - before[ok, 1])) < 1e-9
+
+
+def test_stats_minus_takes_revolutions_out_exactly():
+    rng = np.random.default_rng(4)
+    z = rng.uniform(40, 120, 300) + 1j * rng.normal(0, 0.5, 300)
+    y = 0.02 - 0.01j + (0.01 + 0.003j) * z + rng.normal(0, 0.01, 300) * (1 + 1j)
+    w = rng.uniform(0.5, 1.5, 300)
+    head = Stats.from_rows(z[:200], y[:200], w[:200])
+    both = Stats.from_rows(z, y, w).minus(Stats.from_rows(z[200:], y[200:], w[200:]))
+    for name in ("n", "s_z", "s_zz", "s_y", "s_zy", "s_yy", "count", "s_y2", "s_zy2", "s_z2"):
+        assert getattr(both, name) == pytest.approx(getattr(head, name), rel=1e-9)
+    np.testing.assert_allclose(both.q, head.q, rtol=1e-9, atol=1e-9 * np.abs(head.q).max())
+    np.testing.assert_allclose(both.q2, head.q2, rtol=1e-9, atol=1e-9 * np.abs(head.q2).max())
+    fa, fb = robust.solve(head), robust.solve(both)
+    assert fb.c == pytest.approx(fa.c, rel=1e-9) and fb.var_c == pytest.approx(fa.var_c, rel=1e-6)
