@@ -125,13 +125,14 @@ def summarise(label: str, minutes: float, errs: list[float], sigmas: list[float 
             "—" if not with_sigma.any() else f"{np.median(s[with_sigma]):.3f}"]
 
 
-def knock_rides(rng: np.random.Generator, n: int, before_min: float = 10.0,
-                after_min: float = 3.0, road: RoadSurface | None = None) -> list[list[object]]:
+def knock_rides(rng: np.random.Generator, n: int, road: RoadSurface, before_min: float = 10.0,
+                after_min: float = 3.0) -> list[dict]:
     """The online estimator through a knock: α turns by ±2° after ``before_min`` of riding.
 
     The ride is simulated in two parts with the same sensor (the second with
-    α ± 2°) and spliced; the estimator sees it chunk by chunk like the live
-    gateway (10 samples a step).
+    α ± 2°) and spliced; the road's level is times 0.7–1.4 as in the main
+    table. The estimator sees the ride in chunks of 25 samples, four steps a
+    second as the monitor feeds it.
     """
     rows = []
     profiles = [load_profile(p) for p in sorted(RIDES_DIR.glob("*.csv"))]
@@ -140,28 +141,84 @@ def knock_rides(rng: np.random.Generator, n: int, before_min: float = 10.0,
         t = full.t_s
         prof = segment(full, float(rng.uniform(0, 0.5 * t[-1])), (before_min + after_min) * 60 + 60)
         unit = random_unit(rng)
+        ride_road = road.scaled(float(rng.uniform(0.7, 1.4)))
         step_deg = float(rng.choice([-2.0, 2.0]))
         seed = int(rng.integers(1 << 30))
-        first = cut_at_riding(simulate_ride(unit, prof, seed=seed, road=road).table, before_min)
+        first = cut_at_riding(simulate_ride(unit, prof, seed=seed, road=ride_road).table,
+                              before_min)
         t_knock = float(first["t_s"][-1])
         rest = segment(prof, t_knock, after_min * 60 + 30)
         second = simulate_ride(unit.with_(alpha_deg=unit.alpha_deg + step_deg), rest,
-                               seed=seed + 1, road=road).table
+                               seed=seed + 1, road=ride_road).table
         second = cut_at_riding(second, after_min).copy()
         second["t_s"] += t_knock + 0.01
         table = np.concatenate([first, second])
         est = OnlineEstimator(Geometry(unit.beta_deg, unit.crank_length_mm, unit.imu_offset_mm))
-        flagged, false_before = None, 0
-        for i in range(0, len(table), 10):
-            e = est.update(table[i:i + 10])
+        flagged, false_before, before = None, 0, None
+        for i in range(0, len(table), 25):
+            e = est.update(table[i:i + 25])
+            if e.t_device_s <= t_knock:
+                before = e
             if e.jump:
                 if e.t_device_s <= t_knock:
                     false_before += 1
                 elif flagged is None:
                     flagged = e.t_device_s - t_knock
-        err_after = abs(wrap_deg(e.alpha_deg - unit.alpha_deg - step_deg))
-        rows.append((flagged, false_before, err_after, e.sigma_deg))
+        err_before = wrap_deg(before.alpha_deg - unit.alpha_deg) \
+            if before is not None and before.alpha_deg is not None else math.nan
+        rows.append({"flagged_s": flagged, "false_before": false_before,
+                     "err_before": err_before, "sigma_before": before.sigma_deg,
+                     "err_after": wrap_deg(e.alpha_deg - unit.alpha_deg - step_deg),
+                     "sigma_after": e.sigma_deg})
     return rows
+
+
+def knock_row(name: str, knocks: list[dict]) -> list[object]:
+    n = len(knocks)
+    delays = [r["flagged_s"] for r in knocks if r["flagged_s"] is not None]
+    before = np.abs([r["err_before"] for r in knocks])
+    after = np.array([r["err_after"] for r in knocks])
+    moved = np.abs(after - np.array([r["err_before"] for r in knocks]))
+    sig = np.array([np.nan if r["sigma_after"] is None else r["sigma_after"] for r in knocks])
+    return [name, n, f"{len(delays)} of {n}",
+            f"{np.median(delays):.1f}" if delays else "—",
+            f"{np.max(delays):.1f}" if delays else "—",
+            sum(r["false_before"] for r in knocks),
+            f"{np.median(before):.3f}", f"{before.max():.3f}",
+            f"{np.median(np.abs(after)):.3f}", f"{np.abs(after).max():.3f}",
+            f"{np.median(moved):.3f}", f"{moved.max():.3f}",
+            f"{int(np.sum(np.abs(after) <= 0.2))} of {n}",
+            f"{int(np.sum(moved <= 0.2))} of {n}", f"{np.nanmedian(sig):.3f}",
+            f"{int(np.sum(np.abs(after) <= 2 * sig))} of {n}"]
+
+
+KNOCK_HEADER = ["road", "knocks (±2°)", "flagged", "delay median s", "delay max s",
+                "false flags before", "\\|err\\| before: median °", "max °",
+                "\\|err\\| 3 min after: median °", "max °",
+                "\\|after − before\\|: median °", "max °", "after within 0.2°",
+                "after within 0.2° of before", "median σ after °", "truth within ±2σ after"]
+
+
+def expected_misses(results: dict) -> list[list[object]]:
+    """How many rides beyond max(0.1°, 3 floor) an estimator with Gaussian errors would give.
+
+    With this method's own σ per ride, and for one exactly at each ride's floor
+    (σ = floor): the sum over rides of P(|N(0, σ)| > max(0.1°, 3 floor)).
+    """
+    out = []
+    for name, res in results.items():
+        errs = np.abs(np.array(res["err"][MINUTES[-1]], float))
+        sig = np.array([np.nan if v is None else v for v in res["sigma"][MINUTES[-1]]], float)
+        fl = np.array(res["floor"], float)
+        ok = np.isfinite(errs) & np.isfinite(sig) & np.isfinite(fl)
+        errs, sig, fl = errs[ok], sig[ok], fl[ok]
+        lim = np.maximum(0.10, 3 * fl)
+        tail_own = np.array([math.erfc(v / math.sqrt(2)) for v in lim / sig])
+        tail_floor = np.array([math.erfc(v / math.sqrt(2)) for v in lim / fl])
+        out.append([name, errs.size, int(np.sum(3 * fl > 0.10)), int(np.sum(errs > lim)),
+                    f"{tail_own.sum():.2f}", f"{tail_floor.sum():.2f}",
+                    f"{100 * math.prod(1 - tail_floor):.0f} %"])
+    return out
 
 
 def riding_cuts(table: np.ndarray, minutes: tuple[float, ...]) -> list[int]:
@@ -321,10 +378,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=None, help="units per segment")
     ap.add_argument("--segments", type=int, default=None, help="segments per profile")
     ap.add_argument("--no-write", action="store_true", help="print only")
+    ap.add_argument("--seed", type=int, default=20261213,
+                    help="another draw of segments, units and noise (the docs use the default)")
     args = ap.parse_args(argv)
     n_seg = args.segments or (1 if args.quick else 4)
     n_seed = args.seeds or (1 if args.quick else 6)
-    rng = np.random.default_rng(20261213)
+    rng = np.random.default_rng(args.seed)
     start = time.perf_counter()
     profiles = [load_profile(p) for p in sorted(RIDES_DIR.glob("*.csv"))]
 
@@ -401,22 +460,11 @@ def main(argv: list[str] | None = None) -> int:
                 paper_res[key][1].append(s)
 
     knock_md_rows = []
-    n_knock = 2 if args.quick else 12
-    for name in ("rough", "gravel"):
-        knocks = knock_rides(rng, n_knock, road=ROADS[name])
-        delays = [r[0] for r in knocks if r[0] is not None]
-        errs_after = np.array([r[2] for r in knocks])
-        knock_md_rows.append(
-            [name, n_knock, f"{len(delays)} of {n_knock}",
-             f"{np.median(delays):.1f}" if delays else "—",
-             f"{np.max(delays):.1f}" if delays else "—", sum(r[1] for r in knocks),
-             f"{np.median(errs_after):.3f}", f"{errs_after.max():.3f}",
-             f"{int(np.sum(errs_after <= 0.2))} of {n_knock}"])
+    n_knock = 2 if args.quick else 24
+    for name, surface in ROADS.items():
+        knock_md_rows.append(knock_row(name, knock_rides(rng, n_knock, surface)))
         print(f"  knocks on {name}: done ({time.perf_counter() - start:.0f} s)", file=sys.stderr)
-    knock_md = markdown_table(
-        ["road", "knocks (±2°)", "flagged", "delay median s", "delay max s",
-         "false flags before", "\\|err\\| 3 min after: median °", "max °", "within 0.2°"],
-        knock_md_rows)
+    knock_md = markdown_table(KNOCK_HEADER, knock_md_rows)
 
     header = ["road", "riding min", "rides", "estimated", "median \\|err\\| °",
               "p95 \\|err\\| °", "max \\|err\\| °", "truth within ±2σ", "median σ °",
@@ -428,6 +476,10 @@ def main(argv: list[str] | None = None) -> int:
     table = markdown_table(header, rows)
     misses = miss_rows(results)
     miss_md = markdown_table(MISS_HEADER, misses) if misses else "None."
+    expect_md = markdown_table(
+        ["road", "rides", "rides with 3 floor > 0.1°", "beyond max(0.1°, 3 floor)",
+         "expected, Gaussian with the method's σ", "expected at the floor (σ = floor)",
+         "chance that one at the floor misses none"], expected_misses(results))
 
     e_rows = []
     for name, pairs in energy.items():
@@ -471,6 +523,10 @@ def main(argv: list[str] | None = None) -> int:
           + "Targets after 20 minutes: truth within ±2σ in ≥ 90 % of rides; σ ≤ 1.5 × floor "
           "on every ride; |error| ≤ max(0.10°, 3 × floor) on every ride. Changes of α flagged "
           f"on these rides, none of which has a knock: {false_jumps} of {estimates} estimates."
+          "\n\nThe last target is statistical: an estimator whose σ is the floor exceeds "
+          "3 × floor with probability 0.27 % per ride (Gaussian errors), one above the floor "
+          "more often. Observed against expected, at 20 minutes:\n\n"
+          f"{expect_md}"
           "\n\nWhat an α error costs in energy, with each recording's own sensitivity "
           "(`pedalcal estimate --energy-sensitivity`: the slope of eq. 16 at the true α, "
           "∫F_N·ω / ∫F_T·ω per radian), at 20 minutes: energy error = slope × α error.\n\n"
@@ -480,14 +536,19 @@ def main(argv: list[str] | None = None) -> int:
           "paper's method is run as written: every window with selected samples counts "
           "equally, and nothing models bias, bends or the bike's acceleration.\n\n"
           f"{p_table}\n\n"
-          "The online estimator through a knock (real-profile rides on rough tarmac and on "
-          "gravel, all sensor errors; 10 minutes of riding, then α turned by ±2°, then 3 "
-          "minutes of riding; chunks of 10 samples as in the live gateway). Target: back "
-          "within 0.2° after at most 3 minutes, the jump flagged, no false flag.\n\n"
+          "The online estimator through a knock (real-profile rides on every surface, the "
+          "level times 0.7–1.4, all sensor errors; 10 minutes of riding, then α turned by "
+          "±2°, then 3 minutes of riding; four steps a second as in the monitor). Target: "
+          "back within 0.2° after at most 3 minutes, the jump flagged, no false flag. "
+          "*before*: the error just before the knock; *after − before*: how much the "
+          "error changed across the knock (the bias error, and with it the part of α's "
+          "error it causes, is the same on both sides: a knock turns the pedal body, and the "
+          "bias lives in the IMU's axes).\n\n"
           f"{knock_md}\n\n"
           f"`bench/accuracy.py{' --quick' if args.quick else ''}`, {took:.0f} s.")
     print(table)
     print(miss_md)
+    print(expect_md)
     print(energy_md)
     print(p_table)
     print(knock_md)

@@ -92,7 +92,8 @@ def test_station_loop_unit_after_unit_with_the_server_down(tmp_path, cli):
         [PEDALCAL, "static", server.path, "--mass", "5", "--loop", "--write", "--yes",
          "--json", "--db", down, "--record-dir", str(record_dir), "--station", "line-3",
          "--operator", "eve", "--mass-id", "M5-0042", "--still", "3", "--timeout", "30"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path)
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path,
+        env={**os.environ, "PYTHONFAULTHANDLER": "1"})  # SIGABRT dumps every thread's stack
     station = Station(proc)
     servers = [server]
     results = []
@@ -110,7 +111,13 @@ def test_station_loop_unit_after_unit_with_the_server_down(tmp_path, cli):
             results.append(json.loads(station.lines["out"][k]))
             assert results[-1]["serial"] == unit.serial
         proc.send_signal(signal.SIGINT)
-        rest, err = proc.communicate(timeout=20)
+        try:
+            rest, err = proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGABRT)
+            _, stack = proc.communicate(timeout=20)
+            raise AssertionError("the station did not end on Ctrl-C:\n"
+                                 + stack.decode(errors="replace")[-6000:]) from None
         err = "\n".join(station.lines["err"]).encode() + station.bufs["err"] + err
     finally:
         if proc.poll() is None:
