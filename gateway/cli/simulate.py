@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import signal
 import sys
 import threading
 from pathlib import Path
@@ -260,18 +259,11 @@ def _run_pair(prof, balance, pty, out, speed, duration_s, seed, road, lean, alph
 
 def _until_stopped(wait) -> None:
     """Call ``wait(timeout)`` until it returns True, Ctrl-C or SIGTERM."""
-    stop = threading.Event()
-    previous = None
-    if threading.current_thread() is threading.main_thread():
-        previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    try:
+    from ..monitor import stop_on_signals
+
+    with stop_on_signals(threading.Event()) as stop:
         while not stop.is_set() and not wait(0.2):
             pass
-    except KeyboardInterrupt:
-        pass
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
 
 
 def _serve(meter, speed: float, duration_s: float | None) -> None:

@@ -185,9 +185,11 @@ def _loop(bench, gateway, console, errors, json_out: bool) -> int:
     def terminate(*_):
         raise KeyboardInterrupt
 
-    previous = None
+    # both signals explicitly, as the monitor does: a station started from a script in the
+    # background inherits SIGINT ignored, and Python then never raises KeyboardInterrupt
+    previous = {}
     if threading.current_thread() is threading.main_thread():
-        previous = signal.signal(signal.SIGTERM, terminate)
+        previous = {sig: signal.signal(sig, terminate) for sig in (signal.SIGINT, signal.SIGTERM)}
     errors.print(f"station {bench.config.station}: unit after unit on {gateway.url}; "
                  "Ctrl-C ends", markup=False)
     try:
@@ -195,8 +197,8 @@ def _loop(bench, gateway, console, errors, json_out: bool) -> int:
     except KeyboardInterrupt:
         pass
     finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     (errors if json_out else console).print(f"interrupted: {summary.text()}", markup=False)
     return 130
 
