@@ -163,7 +163,7 @@ def knock_rides(rng: np.random.Generator, n: int, road: RoadSurface, before_min:
                 if e.t_device_s <= t_knock:
                     false_before += 1
                 elif flagged is None:
-                    flagged = e.t_device_s - t_knock
+                    flagged = riding_s(table, t_knock, e.t_device_s)
         err_before = wrap_deg(before.alpha_deg - unit.alpha_deg) \
             if before is not None and before.alpha_deg is not None else math.nan
         rows.append({"flagged_s": flagged, "false_before": false_before,
@@ -171,6 +171,14 @@ def knock_rides(rng: np.random.Generator, n: int, road: RoadSurface, before_min:
                      "err_after": wrap_deg(e.alpha_deg - unit.alpha_deg - step_deg),
                      "sigma_after": e.sigma_deg})
     return rows
+
+
+def riding_s(table: np.ndarray, t0_s: float, t1_s: float) -> float:
+    """Seconds of pedalling (crank above PEDALLING_RPM) between two device times."""
+    t = table["t_s"]
+    dt = np.diff(t, prepend=t[0])
+    m = (t > t0_s) & (t <= t1_s) & (np.abs(table["wz_dps"]) / 6.0 > PEDALLING_RPM)
+    return float(np.sum(dt[m]))
 
 
 def knock_row(name: str, knocks: list[dict]) -> list[object]:
@@ -192,7 +200,7 @@ def knock_row(name: str, knocks: list[dict]) -> list[object]:
             f"{int(np.sum(np.abs(after) <= 2 * sig))} of {n}"]
 
 
-KNOCK_HEADER = ["road", "knocks (±2°)", "flagged", "delay median s", "delay max s",
+KNOCK_HEADER = ["road", "knocks (±2°)", "flagged", "delay median (riding s)", "max",
                 "false flags before", "\\|err\\| before: median °", "max °",
                 "\\|err\\| 3 min after: median °", "max °",
                 "\\|after − before\\|: median °", "max °", "after within 0.2°",
