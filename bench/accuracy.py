@@ -223,9 +223,12 @@ def expected_misses(results: dict) -> list[list[object]]:
         lim = np.maximum(0.10, 3 * fl)
         tail_own = np.array([math.erfc(v / math.sqrt(2)) for v in lim / sig])
         tail_floor = np.array([math.erfc(v / math.sqrt(2)) for v in lim / fl])
+        # the same one level down, where there are enough rides to see the tails' shape
+        two_own = np.array([math.erfc(v / math.sqrt(2)) for v in 2 * fl / sig])
         out.append([name, errs.size, int(np.sum(3 * fl > 0.10)), int(np.sum(errs > lim)),
                     f"{tail_own.sum():.2f}", f"{tail_floor.sum():.2f}",
-                    f"{100 * math.prod(1 - tail_floor):.0f} %"])
+                    f"{100 * math.prod(1 - tail_floor):.0f} %",
+                    f"{int(np.sum(errs > 2 * fl))} / {two_own.sum():.1f}"])
     return out
 
 
@@ -487,7 +490,8 @@ def main(argv: list[str] | None = None) -> int:
     expect_md = markdown_table(
         ["road", "rides", "rides with 3 floor > 0.1°", "beyond max(0.1°, 3 floor)",
          "expected, Gaussian with the method's σ", "expected at the floor (σ = floor)",
-         "chance that one at the floor misses none"], expected_misses(results))
+         "chance that one at the floor misses none",
+         "beyond 2 floor: seen / expected with the method's σ"], expected_misses(results))
 
     e_rows = []
     for name, pairs in energy.items():
