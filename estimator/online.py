@@ -72,7 +72,8 @@ class OnlineState:
     fit: Fit | None = None
     rows_total: int = 0
     since_reset: int = 0
-    cusum: tuple[float, float, int, int] = (0.0, 0.0, 0, 0)  # g+, g-, start+, start-
+    #: (g+, g-, start+, start-) per jump size of the detector (RobustParams.jump_sizes)
+    cusum: tuple[tuple[float, float, int, int], ...] = ()
     ring: np.ndarray = field(default_factory=lambda: np.zeros((0, _RING_COLS)))
     jumps: tuple[tuple[float, float], ...] = ()  # (t_device_s, ψ before) of each jump
     i_fb1: float = 0.0  # ∫ F_B1·ω dt, N·rad
@@ -243,17 +244,23 @@ def _add_row(st: OnlineState, z: complex, y: complex, t_end: float, p: RobustPar
             sd = math.sqrt(fit.s2_across / (acz2 * w_noise))  # its noise: across c only
             if sd > 0:
                 u = max(-p.cusum_clip, min(d / sd, p.cusum_clip))  # one wild revolution: no jump
-                lam, ref = mu / sd, (0.5 * mu + 2.0 * pred) / sd
-                gp, gn, sp, sn = st.cusum
-                gp = max(0.0, gp + lam * (u - ref))
-                gn = max(0.0, gn + lam * (-u - ref))
-                sp = idx + 1 if gp == 0.0 else sp
-                sn = idx + 1 if gn == 0.0 else sn
-                st.cusum = (gp, gn, sp, sn)
-                if gp > p.cusum_h or gn > p.cusum_h:
+                sums = st.cusum or ((0.0, 0.0, idx, idx),) * len(p.jump_sizes)
+                new, start = [], None
+                for scale, (gp, gn, sp, sn) in zip(p.jump_sizes, sums, strict=True):
+                    m = scale * mu
+                    lam, ref = m / sd, (0.5 * m + 2.0 * pred) / sd
+                    gp = max(0.0, gp + lam * (u - ref))
+                    gn = max(0.0, gn + lam * (-u - ref))
+                    sp = idx + 1 if gp == 0.0 else sp
+                    sn = idx + 1 if gn == 0.0 else sn
+                    new.append((gp, gn, sp, sn))
+                    if start is None and max(gp, gn) > p.cusum_h:
+                        start = sp if gp > p.cusum_h else sn
+                st.cusum = tuple(new)
+                if start is not None:
                     _ring_put(st, z, y, t_end, idx, w_noise, 0.0)
                     st.rows_total += 1
-                    _restart(st, sp if gp > p.cusum_h else sn, t_end, p)
+                    _restart(st, start, t_end, p)
                     return True
     forget = math.exp(-1.0 / p.forget_revs) if p.forget_revs else 1.0
     st.stats = st.stats.add(z, y, forget, weight)
@@ -307,7 +314,7 @@ def _restart(st: OnlineState, start_idx: int, t_end: float, p: RobustParams) -> 
     st.b0 = old.b
     st.lam_b = 1.0 / max(old.var_b, 1e-12)
     st.stats = Stats()
-    st.cusum = (0.0, 0.0, st.rows_total, st.rows_total)
+    st.cusum = ()
     forget = math.exp(-1.0 / p.forget_revs) if p.forget_revs else 1.0
     for zr, zi, yx, yy, w, _, _ in ring.tolist():
         st.stats = st.stats.add(complex(zr, zi), complex(yx, yy), forget, w)

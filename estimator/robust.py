@@ -55,9 +55,12 @@ class RobustParams:
     bias_prior_g : 1σ of the accelerometer bias assumed before any data [0.05 G]
     forget_revs : time constant of exponential forgetting, revolutions [None: off]
     jump_min_deg : smallest change of α the detector is tuned to [1°]
-    cusum_h : CUSUM threshold, as the log-likelihood ratio of a jump of ``jump_min_deg``
-        against none [20; on 192 simulated 20-minute rides over all four surfaces
-        5 had a false flag at 8, none at 14 or 20]
+    jump_sizes : the CUSUMs run side by side, one per jump of this many ``jump_min_deg``
+        [(1, 2): a CUSUM tuned to a jump finds it fastest; a knock of 2° under
+        heavy road noise gets its own]
+    cusum_h : CUSUM threshold (each), as the log-likelihood ratio of its jump against
+        none [20; on 192 simulated 20-minute rides over all four surfaces 10 had a
+        false flag at 8, none at 14 or 20]
     cusum_clip : a revolution's angle innovation is clipped at this many σ [4]: one
         wild revolution is no jump
     settle_revs : revolutions after a start or reset before detection runs [60]
@@ -82,6 +85,7 @@ class RobustParams:
     bias_prior_g: float = 0.05
     forget_revs: float | None = None
     jump_min_deg: float = 1.0
+    jump_sizes: tuple[float, ...] = (1.0, 2.0)
     cusum_h: float = 20.0
     cusum_clip: float = 4.0
     settle_revs: int = 60
