@@ -234,8 +234,8 @@ def _add_row(st: OnlineState, z: complex, y: complex, t_end: float, p: RobustPar
         cz = fit.c * z
         acz2 = abs(cz) ** 2
         mu = p.jump_min_deg * DEG
-        pred = _pred_sd_rad(st, fit, z)
-        if acz2 > 0 and pred < mu / 4:
+        pred = _pred_sd_rad(st, fit, z, acz2) if acz2 > 0 else math.inf
+        if pred < mu / 4:
             # CUSUM of the angle innovation d, in log-likelihood ratio for a shift of mu.
             # The fit's own error at this z (pred) is a persistent offset of d: it widens
             # the reference, so the fit's uncertainty alone cannot raise a flag.
@@ -271,18 +271,18 @@ def _add_row(st: OnlineState, z: complex, y: complex, t_end: float, p: RobustPar
     return jumped
 
 
-def _pred_sd_rad(st: OnlineState, fit: Fit, z: complex) -> float:
+def _pred_sd_rad(st: OnlineState, fit: Fit, z: complex, acz2: float) -> float:
     """1σ of the fit's prediction ``b + c·z`` across ``c·z``, as an angle (rad).
 
     From the revolutions' normal matrix with the bias prior (still poses left
     out: an upper bound). Where the data confound b with c (little cadence
-    spread) ψ is uncertain but the prediction at the usual z is not.
+    spread) ψ is uncertain but the prediction at the usual z is not. ``acz2``
+    is |c·z|² (> 0).
     """
     s = st.stats
     nn = s.n + fit.s2 * st.lam_b
     det = nn * s.s_zz - abs(s.s_z) ** 2
-    acz2 = abs(fit.c * z) ** 2
-    if det <= 0 or acz2 <= 0:
+    if det <= 0:
         return math.inf
     q = (s.s_zz - 2.0 * (z * s.s_z.conjugate()).real + nn * abs(z) ** 2) / det
     return math.sqrt(max(fit.s2_across * q, 0.0) / acz2)

@@ -24,24 +24,32 @@ GATHER_S = 0.1
 
 
 @contextlib.contextmanager
-def stop_on_signals(stop: threading.Event) -> Iterator[threading.Event]:
-    """SIGINT and SIGTERM set ``stop`` while inside (the old handlers come back after).
+def on_signals(handler: Callable[[int, Any], None]) -> Iterator[None]:
+    """``handler`` takes SIGINT and SIGTERM while inside (the old handlers come back after).
 
-    Outside the main thread signals cannot be handled: ``stop`` is then only set by its owner.
+    Both explicitly: a process started in the background inherits SIGINT ignored, and
+    Python then never raises KeyboardInterrupt. Outside the main thread signals cannot
+    be handled: nothing changes there.
     """
     if threading.current_thread() is not threading.main_thread():
-        yield stop
+        yield
         return
-
-    def handler(signum, frame):
-        stop.set()
-
     old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        yield stop
+        yield
     finally:
         for sig, h in old.items():
             signal.signal(sig, h)
+
+
+@contextlib.contextmanager
+def stop_on_signals(stop: threading.Event) -> Iterator[threading.Event]:
+    """SIGINT and SIGTERM set ``stop`` while inside (:func:`on_signals`).
+
+    Outside the main thread ``stop`` is only set by its owner.
+    """
+    with on_signals(lambda signum, frame: stop.set()):
+        yield stop
 
 
 def run_until(session: Any, stop: threading.Event, duration_s: float | None = None,

@@ -169,9 +169,8 @@ def _warn(text: str) -> None:
 def _loop(bench, gateway, console, errors, json_out: bool) -> int:
     """Unit after unit until Ctrl-C (or SIGTERM): one line per unit, a summary, exit 130."""
     import json
-    import signal
-    import threading
 
+    from ..monitor import on_signals
     from ..static import LoopSummary, describe
 
     summary = LoopSummary()
@@ -185,20 +184,13 @@ def _loop(bench, gateway, console, errors, json_out: bool) -> int:
     def terminate(*_):
         raise KeyboardInterrupt
 
-    # both signals explicitly, as the monitor does: a station started from a script in the
-    # background inherits SIGINT ignored, and Python then never raises KeyboardInterrupt
-    previous = {}
-    if threading.current_thread() is threading.main_thread():
-        previous = {sig: signal.signal(sig, terminate) for sig in (signal.SIGINT, signal.SIGTERM)}
-    errors.print(f"station {bench.config.station}: unit after unit on {gateway.url}; "
-                 "Ctrl-C ends", markup=False)
     try:
-        bench.loop(gateway, on_unit, summary=summary)
+        with on_signals(terminate):
+            errors.print(f"station {bench.config.station}: unit after unit on {gateway.url}; "
+                         "Ctrl-C ends", markup=False)
+            bench.loop(gateway, on_unit, summary=summary)
     except KeyboardInterrupt:
         pass
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     (errors if json_out else console).print(f"interrupted: {summary.text()}", markup=False)
     return 130
 
